@@ -67,9 +67,7 @@ T_W_P.flags.writeable = False
 
 def _check_station(station: int) -> None:
     if not isinstance(station, int | np.integer) or not 0 <= station < len(STATION_X):
-        raise ParameterError(
-            f"station: expected an integer in 0..{len(STATION_X) - 1}, got {station!r}"
-        )
+        raise ParameterError(f"station: expected an integer in 0..{len(STATION_X) - 1}, got {station!r}")
 
 
 def T_P_datum(station: int, datum: int = 0) -> np.ndarray:
@@ -122,9 +120,7 @@ def drilling_trajectory(station: int = 0) -> list[Waypoint]:
             ("drill", DRILL_DEPTH),
             ("retract", -APPROACH_DISTANCE),
         ):
-            waypoints.append(
-                Waypoint(hole=i, kind=kind, T_T_E=pose(None, centre + (0.0, 0.0, depth)))
-            )
+            waypoints.append(Waypoint(hole=i, kind=kind, T_T_E=pose(None, centre + (0.0, 0.0, depth))))
     return waypoints
 
 

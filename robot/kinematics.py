@@ -81,9 +81,7 @@ def _check_range(name: str, value: float, lo: float, hi: float, unit: str) -> No
     if value < lo or value > hi:
         bound, side = (lo, "lower") if value < lo else (hi, "upper")
         excess = abs(value - bound)
-        shown = (
-            (lambda v: f"{math.degrees(v):.3f} deg") if unit == "rad" else (lambda v: f"{v:.4f} m")
-        )
+        shown = (lambda v: f"{math.degrees(v):.3f} deg") if unit == "rad" else (lambda v: f"{v:.4f} m")
         raise UnreachableError(
             f"{name} = {shown(value)} is past its {side} limit {shown(bound)} by {shown(excess)}",
             limit=name,
@@ -141,8 +139,7 @@ class TriMule:
         norm = math.sqrt(kx * kx + ky * ky + kz * kz)
         if not (math.isfinite(tx + ty + tz) and math.isfinite(norm)) or norm < 1e-12:
             raise UnreachableError(
-                f"task pose is not finite or the tool axis is zero: tip=({tx}, {ty}, {tz}), "
-                f"axis=({kx}, {ky}, {kz})",
+                f"task pose is not finite or the tool axis is zero: tip=({tx}, {ty}, {tz}), axis=({kx}, {ky}, {kz})",
                 limit="input",
             )
         kx, ky, kz = kx / norm, ky / norm, kz / norm
@@ -151,9 +148,7 @@ class TriMule:
             ws = self.params.workspace
             _check_range("workspace.radius", math.hypot(tx, ty), 0.0, ws.radius, "m")
             _check_range("workspace.z", tz, ws.z[0], ws.z[1], "m")
-            _check_range(
-                "workspace.tilt", math.acos(max(-1.0, min(1.0, kz))), 0.0, ws.max_tilt, "rad"
-            )
+            _check_range("workspace.tilt", math.acos(max(-1.0, min(1.0, kz))), 0.0, ws.max_tilt, "rad")
 
         L_t, d_w = self._L_t, self._d_w
         wx, wy, wz = tx - L_t * kx, ty - L_t * ky, tz - L_t * kz
@@ -204,9 +199,7 @@ class TriMule:
 
         ups_alpha = math.atan2(-ey, ez)
         ups_beta = math.atan2(ex, math.hypot(ey, ez))
-        return JointState(
-            rho[0], rho[1], rho3, A, C, theta1, theta2, l, phi[0], phi[1], ups_alpha, ups_beta
-        )
+        return JointState(rho[0], rho[1], rho3, A, C, theta1, theta2, l, phi[0], phi[1], ups_alpha, ups_beta)
 
     def _nearest_wrist_branch(self, A: float, C: float, C_ref: float) -> tuple[float, float]:
         """Of the branches (A, C) and (-A, C + π), each shifted by whole turns, the one within the
@@ -225,9 +218,7 @@ class TriMule:
 
     # ------------------------------------------------------------------ forward kinematics
 
-    def forward(
-        self, q: np.ndarray | tuple[float, ...], *, seed: JointState | None = None
-    ) -> JointState:
+    def forward(self, q: np.ndarray | tuple[float, ...], *, seed: JointState | None = None) -> JointState:
         """Forward kinematics from the five actuated joints to every joint.
 
         The planar part (theta2, l from rho1, rho2) is solved by 2x2 Newton, the swing theta1 in
@@ -257,9 +248,7 @@ class TriMule:
                 J.append((2.0 * (dx * rz - dz * rx), 2.0 * (dx * s2 + dz * c2)))
             det = J[0][0] * J[1][1] - J[0][1] * J[1][0]
             if abs(det) < 1e-14:
-                raise UnreachableError(
-                    "planar linkage is singular (Newton Jacobian vanished)", limit="fk.planar"
-                )
+                raise UnreachableError("planar linkage is singular (Newton Jacobian vanished)", limit="fk.planar")
             d_theta2 = (J[1][1] * f[0] - J[0][1] * f[1]) / det
             d_l = (-J[1][0] * f[0] + J[0][0] * f[1]) / det
             theta2, l = theta2 - d_theta2, l - d_l
@@ -280,15 +269,10 @@ class TriMule:
         ux, uy, uz = self._u0
         Ap = uy * vy + uz * vz
         Bp = uz * vy - uy * vz
-        K = (
-            0.5 * (vx * vx + vy * vy + vz * vz + ux * ux + uy * uy + uz * uz - rho3 * rho3)
-            - ux * vx
-        )
+        K = 0.5 * (vx * vx + vy * vy + vz * vz + ux * ux + uy * uy + uz * uz - rho3 * rho3) - ux * vx
         R = math.hypot(Ap, Bp)
         if R < 1e-12 or abs(K) > R:
-            raise UnreachableError(
-                f"UPS strut rho3={rho3:.4f} m cannot close the swing loop", limit="fk.swing"
-            )
+            raise UnreachableError(f"UPS strut rho3={rho3:.4f} m cannot close the swing loop", limit="fk.swing")
         base, spread = math.atan2(Bp, Ap), math.acos(K / R)
         theta1 = min(
             (base + spread, base - spread),
@@ -313,15 +297,11 @@ class TriMule:
             full.ups_beta,
         )
 
-    def tool_pose_from(
-        self, theta1: float, theta2: float, l: float, A: float, C: float
-    ) -> np.ndarray:
+    def tool_pose_from(self, theta1: float, theta2: float, l: float, A: float, C: float) -> np.ndarray:
         """T_B_E (4x4) from the swing, the limb-3 pose and the wrist angles."""
         R_B_P = Rotation.from_euler("XY", [theta1, theta2])
         R_B_E = R_B_P * Rotation.from_euler("ZX", [C, A])
-        W_L = np.asarray(self._b3) + (l + self._d_w) * np.array(
-            [math.sin(theta2), 0.0, math.cos(theta2)]
-        )
+        W_L = np.asarray(self._b3) + (l + self._d_w) * np.array([math.sin(theta2), 0.0, math.cos(theta2)])
         W_B = Rotation.from_euler("X", theta1).apply(W_L)
         T = np.eye(4)
         T[:3, :3] = R_B_E.as_matrix()
@@ -334,9 +314,7 @@ class TriMule:
 
     def home(self) -> JointState:
         """The home joint state (``trimule.toml`` [home])."""
-        return self.inverse(
-            self.params.home_tool_tip, self.params.home_tool_axis, check_workspace=False
-        )
+        return self.inverse(self.params.home_tool_tip, self.params.home_tool_axis, check_workspace=False)
 
     # ------------------------------------------------------------------ Jacobians
 
@@ -358,9 +336,7 @@ class TriMule:
         th1, th2, l = joints.theta1, joints.theta2, joints.l
         Ry = Rotation.from_euler("Y", th2).as_matrix()
         Rx = Rotation.from_euler("X", th1).as_matrix()
-        dRx = np.array(
-            [[0, 0, 0], [0, -math.sin(th1), -math.cos(th1)], [0, math.cos(th1), -math.sin(th1)]]
-        )
+        dRx = np.array([[0, 0, 0], [0, -math.sin(th1), -math.cos(th1)], [0, math.cos(th1), -math.sin(th1)]])
         uz = Ry[:, 2]
         b3 = np.asarray(self._b3)
         rows = []
@@ -373,9 +349,7 @@ class TriMule:
         v = b3 + r
         e = Rx @ v - np.asarray(self._u0)
         n3 = np.linalg.norm(e)
-        rows.append(
-            [e @ (dRx @ v) / n3, e @ (Rx @ np.array([r[2], 0.0, -r[0]])) / n3, e @ (Rx @ uz) / n3]
-        )
+        rows.append([e @ (dRx @ v) / n3, e @ (Rx @ np.array([r[2], 0.0, -r[0]])) / n3, e @ (Rx @ uz) / n3])
         return dpassive_dW, np.asarray(rows)
 
     def strut_jacobian(self, joints: JointState) -> np.ndarray:
@@ -391,12 +365,8 @@ class TriMule:
         th1, th2, A, C = joints.theta1, joints.theta2, joints.A, joints.C
         Rx = Rotation.from_euler("X", th1).as_matrix()
         Ry = Rotation.from_euler("Y", th2).as_matrix()
-        dRx = np.array(
-            [[0, 0, 0], [0, -math.sin(th1), -math.cos(th1)], [0, math.cos(th1), -math.sin(th1)]]
-        )
-        dRy = np.array(
-            [[-math.sin(th2), 0, math.cos(th2)], [0, 0, 0], [-math.cos(th2), 0, -math.sin(th2)]]
-        )
+        dRx = np.array([[0, 0, 0], [0, -math.sin(th1), -math.cos(th1)], [0, math.cos(th1), -math.sin(th1)]])
+        dRy = np.array([[-math.sin(th2), 0, math.cos(th2)], [0, 0, 0], [-math.cos(th2), 0, -math.sin(th2)]])
         sA, cA, sC, cC = math.sin(A), math.cos(A), math.sin(C), math.cos(C)
         k_P = np.array([sC * sA, -cC * sA, cA])
         dk_dtheta = np.column_stack([dRx @ Ry @ k_P, Rx @ dRy @ k_P])
@@ -440,6 +410,4 @@ class TriMule:
 
 def tool_axis_from_angles(tilt: float, azimuth: float) -> np.ndarray:
     """Unit tool axis ``(sin tilt cos azimuth, sin tilt sin azimuth, cos tilt)`` in B (rad in)."""
-    return np.array(
-        [math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)]
-    )
+    return np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])

@@ -112,9 +112,7 @@ def load_params(path: Path | str = PARAMS_PATH) -> TriMuleParams:
     for section in ("geometry", "limits", "joint_speed", "workspace", "home"):
         if section not in raw:
             raise ParameterError(f"{path}: missing section [{section}]")
-    g, lim, js, ws, home = (
-        raw[s] for s in ("geometry", "limits", "joint_speed", "workspace", "home")
-    )
+    g, lim, js, ws, home = (raw[s] for s in ("geometry", "limits", "joint_speed", "workspace", "home"))
     geometry = Geometry(
         **{k: _vec3(g, k, "geometry") for k in ("b3", "B1", "B2", "a1", "a2", "u0", "s_P")},
         d_w=_num(g, "d_w", "geometry"),

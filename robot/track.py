@@ -28,9 +28,7 @@ STATION_X = (0.0, 2.5, 5.0, 7.5)
 """Nominal carriage positions of the stations along x_W, m."""
 
 
-def pose(
-    rotation: Rotation | None = None, translation: np.ndarray | tuple[float, ...] = (0.0, 0.0, 0.0)
-) -> np.ndarray:
+def pose(rotation: Rotation | None = None, translation: np.ndarray | tuple[float, ...] = (0.0, 0.0, 0.0)) -> np.ndarray:
     """A 4x4 homogeneous transform from a scipy rotation and a translation (m)."""
     T = np.eye(4)
     if rotation is not None:
@@ -47,9 +45,7 @@ def T_S_B() -> np.ndarray:
 def T_W_S(station: int) -> np.ndarray:
     """Nominal pose of station ``station``'s carriage frame in W (4x4)."""
     if not isinstance(station, int | np.integer) or not 0 <= station < len(STATION_X):
-        raise ParameterError(
-            f"station: expected an integer in 0..{len(STATION_X) - 1}, got {station!r}"
-        )
+        raise ParameterError(f"station: expected an integer in 0..{len(STATION_X) - 1}, got {station!r}")
     return pose(None, (STATION_X[station], 0.0, 0.0))
 
 
