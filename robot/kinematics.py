@@ -208,9 +208,9 @@ class TriMule:
         best: tuple[float, float] | None = None
         best_cost = math.inf
         for a, c in ((A, C), (-A, C + math.pi)):
-            c = c + 2.0 * math.pi * round((C_ref - c) / (2.0 * math.pi))
+            c_near = c + 2.0 * math.pi * round((C_ref - c) / (2.0 * math.pi))
             for shift in (0.0, 2.0 * math.pi, -2.0 * math.pi):
-                cc = c + shift
+                cc = c_near + shift
                 cost = abs(cc - C_ref) + (0.0 if a >= 0.0 else 1e-6)  # ties go to A >= 0
                 if lo <= cc <= hi and cost < best_cost:
                     best, best_cost = (a, cc), cost

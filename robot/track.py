@@ -126,7 +126,8 @@ class DeviationBounds:
         for i, (v, b) in enumerate(zip(angles, self.rotation, strict=True)):
             if not math.isfinite(v) or abs(v) > b + 1e-12:
                 raise ParameterError(
-                    f"{key}.rotation_deg[{i}] = {math.degrees(v):.4f} deg is beyond the bound ±{math.degrees(b):.4f} deg"
+                    f"{key}.rotation_deg[{i}] = {math.degrees(v):.4f} deg is beyond the bound "
+                    f"±{math.degrees(b):.4f} deg"
                 )
 
     def draw(self, rng: np.random.Generator) -> Deviation:
