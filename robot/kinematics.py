@@ -117,6 +117,7 @@ class TriMule:
         *,
         C_previous: float | None = None,
         check_workspace: bool = True,
+        check_limits: bool = True,
     ) -> JointState:
         """Closed-form IK from a 5-DOF task pose to every joint.
 
@@ -126,9 +127,10 @@ class TriMule:
             C_previous: the C angle of the last pose, rad. Picks the wrist branch and 2π turn
                 nearest to it, and is kept at the wrist singularity (A = 0) where C is free.
             check_workspace: also check the task workspace of ``trimule.toml`` [workspace].
+            check_limits: check the joint limits (off only to draw or to evaluate FK internals).
 
         Returns:
-            The joint state, always within every joint limit.
+            The joint state, within every joint limit (unless ``check_limits`` is off).
 
         Raises:
             UnreachableError: non-finite input, outside the workspace, or past a joint limit;
@@ -143,7 +145,6 @@ class TriMule:
                 limit="input",
             )
         kx, ky, kz = kx / norm, ky / norm, kz / norm
-        lim = self.params.limits
         if check_workspace:
             ws = self.params.workspace
             _check_range("workspace.radius", math.hypot(tx, ty), 0.0, ws.radius, "m")
@@ -158,9 +159,6 @@ class TriMule:
         X, Z = wx - b3x, rho_yz - b3z
         theta2 = math.atan2(X, Z)
         l = math.hypot(X, Z) - d_w
-        _check_range("theta1", theta1, *lim.theta1, "rad")
-        _check_range("theta2", theta2, *lim.theta2, "rad")
-        _check_range("l", l, *lim.l, "m")
 
         c2, s2 = math.cos(theta2), math.sin(theta2)
         c1, s1 = math.cos(theta1), math.sin(theta1)
@@ -180,9 +178,6 @@ class TriMule:
         ey = c1 * vy - s1 * vz - self._u0[1]
         ez = s1 * vy + c1 * vz - self._u0[2]
         rho3 = math.sqrt(ex * ex + ey * ey + ez * ez)
-        _check_range("rho1", rho[0], *lim.rho12, "m")
-        _check_range("rho2", rho[1], *lim.rho12, "m")
-        _check_range("rho3", rho3, *lim.rho3, "m")
 
         # tool axis in P: k_P = Ry(theta2)^T Rx(theta1)^T k = (sinA sinC, -sinA cosC, cosA)
         mx, my, mz = kx, c1 * ky + s1 * kz, -s1 * ky + c1 * kz
@@ -194,12 +189,13 @@ class TriMule:
             A, C = 0.0, C_ref
         else:
             A, C = self._nearest_wrist_branch(A, math.atan2(kpx, -kpy), C_ref)
-        _check_range("A", A, *lim.A, "rad")
-        _check_range("C", C, *lim.C, "rad")
 
         ups_alpha = math.atan2(-ey, ez)
         ups_beta = math.atan2(ex, math.hypot(ey, ez))
-        return JointState(rho[0], rho[1], rho3, A, C, theta1, theta2, l, phi[0], phi[1], ups_alpha, ups_beta)
+        joints = JointState(rho[0], rho[1], rho3, A, C, theta1, theta2, l, phi[0], phi[1], ups_alpha, ups_beta)
+        if check_limits:
+            self.check_joint_limits(joints)
+        return joints
 
     def _nearest_wrist_branch(self, A: float, C: float, C_ref: float) -> tuple[float, float]:
         """Of the branches (A, C) and (-A, C + π), each shifted by whole turns, the one within the
@@ -281,7 +277,7 @@ class TriMule:
         theta1 = math.remainder(theta1, 2.0 * math.pi)
         # The passive drawing angles follow from the pose; reuse the IK for them.
         T = self.tool_pose_from(theta1, theta2, l, A, C)
-        full = self.inverse(T[:3, 3], T[:3, 2], C_previous=C, check_workspace=False)
+        full = self.inverse(T[:3, 3], T[:3, 2], C_previous=C, check_workspace=False, check_limits=False)
         return JointState(
             rho1,
             rho2,

@@ -1,0 +1,117 @@
+"""The `trimule` command (DESIGN.md "Contracts"): serve, experiments, bench, calibrate, render, marker.
+
+User mistakes (a bad scenario key, an unreadable file, an unreachable pose) end with one line on
+stderr naming the problem and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco: no display here
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """Base classes of the errors that mean "the input was wrong", from whichever packages exist."""
+    from robot.errors import RobotError
+
+    types: list[type[BaseException]] = [RobotError, FileNotFoundError, IsADirectoryError, PermissionError]
+    for module, name in (("vision.exceptions", "VisionError"), ("app.errors", "AppError")):
+        try:
+            mod = __import__(module, fromlist=[name])
+            types.append(getattr(mod, name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(types)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="trimule", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="the browser app (default http://127.0.0.1:8080)")
+    s.add_argument("--host", default="127.0.0.1", help="bind address; anything but loopback requires a token")
+    s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--scenario", help="scenario TOML to start with (default: the embedded scene)")
+    s.add_argument("--headless", action="store_true", help="run guide → capture → estimate → compensate, print it")
+
+    e = sub.add_parser("experiments", help="the paper's Tables II–V, headless, beside the published values")
+    e.add_argument("--scenario", action="append", default=[], help="a scenario TOML (repeatable)")
+    e.add_argument("--json", dest="json_path", help="write the results as JSON here")
+    e.add_argument("--seed", type=int, default=0, help="seed for noise and random choices")
+    e.add_argument("--quick", action="store_true", help="reduced run (fewer views) for smoke tests")
+
+    b = sub.add_parser("bench", help="performance figures, each beside its baseline")
+    b.add_argument("--json", dest="json_path")
+    b.add_argument("--quick", action="store_true")
+
+    c = sub.add_parser("calibrate", help="hand–eye calibration in the simulated station")
+    c.add_argument("--out", default="calibration.json", help="calibration file to write (atomically)")
+    c.add_argument("--seed", type=int, default=0)
+
+    r = sub.add_parser("render", help="export views (RGB, depth, intrinsics, ground truth) for external tools")
+    r.add_argument("--scenario", required=True)
+    r.add_argument("--out", required=True, help="output directory (must not exist or be empty)")
+
+    m = sub.add_parser("marker", help="the printable target at true scale")
+    m.add_argument("--out", required=True, help="SVG file to write")
+    return p
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    if args.command == "serve":
+        if args.headless:
+            from app.headless import run_headless
+
+            return run_headless(args.scenario)
+        from app.ui.server import serve
+
+        serve(host=args.host, port=args.port, scenario=args.scenario)
+        return 0
+    if args.command == "experiments":
+        from app.experiments import run_experiments
+
+        run_experiments(scenarios=args.scenario, json_path=args.json_path, seed=args.seed, quick=args.quick)
+        return 0
+    if args.command == "bench":
+        from app.bench import run_bench
+
+        run_bench(quick=args.quick, json_path=args.json_path)
+        return 0
+    if args.command == "calibrate":
+        from app.calibration import run_calibration
+
+        run_calibration(out=args.out, seed=args.seed)
+        return 0
+    if args.command == "render":
+        from app.station import render_scenario
+
+        render_scenario(args.scenario, args.out)
+        return 0
+    if args.command == "marker":
+        from app.files import write_text_atomic
+        from vision.marker import marker_svg
+
+        write_text_atomic(args.out, marker_svg())
+        print(f"wrote {args.out} (print at 100 % scale)")
+        return 0
+    raise AssertionError(args.command)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except _user_error_types() as exc:
+        print(f"trimule {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"trimule {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
