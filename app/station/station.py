@@ -1,0 +1,435 @@
+"""The simulated station: MuJoCo scene, robot posing, eye-in-hand rendering and ground truth.
+
+Two value types keep what a real controller and camera deliver apart from what only the
+simulator knows:
+
+* `Capture` is what the measurement pipeline receives: the image, the metric z-depth, the
+  controller's ``T_B_E`` (FK of the commanded joints, in the NOMINAL base frame B) and the camera
+  intrinsics. Nominal models (track, workpiece, marker layout) come from `robot` and `vision`.
+* `GroundTruth` is for scoring only: D, the true base ``T_W_B' = T_W_B @ D``, the true camera and
+  marker poses, the hand-eye truth X and the loop-closure residual.
+
+Threading: MuJoCo's GL context is current only in the thread that created it, so `SimStation`
+renders from ONE thread, the first one that renders (it raises `StationError` if another thread
+tries). Posing calls (`move_to`, `set_joints`, ...) mutate the same ``MjData`` and must not run
+concurrently with a render; the simple rule is to make every call from that thread.
+`StationThread` does exactly that for multi-threaded callers (UI callbacks, teleop loop): it owns a
+station on a dedicated worker thread and runs submitted calls there, one at a time.
+
+Units: metres, radians inside; poses are 4x4 ``T_a_b`` (pose of b in a).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any, TypeVar
+
+import cv2
+import mujoco
+import numpy as np
+
+from app.station.errors import StationError
+from app.station.scene import CAMERA_NAME, FLIP_YZ, SceneSpec, station_mjcf
+from robot.camera_mount import T_E_C_MOUNT
+from robot.job import T_W_P, T_P_datum
+from robot.kinematics import JointState, TriMule
+from robot.mjcf import BASE_BODY, EE_BODY, connect_residual, set_joint_qpos
+from robot.track import STATION_X, Deviation, DeviationBounds, T_W_B_nominal, random_deviation
+from vision.camera import PAPER_CAMERA, CameraModel, SensorModel
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+RESIDUAL_LIMIT = 1e-6
+"""Loop-closure residual (m) above which a joint state is refused as inconsistent. States from the
+analytic IK/FK close to ~1e-15 m."""
+
+T = TypeVar("T")
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One view as the measurement pipeline gets it (no ground truth here).
+
+    Attributes:
+        rgb: (H, W, 3) uint8 image after the sensor model.
+        depth: (H, W) float32 metric z-depth along the optical axis, m; ``far`` where nothing is
+            hit. Distorted like the image when the sensor model distorts.
+        T_B_E: controller-reported tool pose (FK of the commanded joints) in the nominal base B.
+        joints: the commanded joint state.
+        camera: intrinsics (and distortion) describing ``rgb`` and ``depth``.
+        station: track station index.
+        frame: running frame number of this station object.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    T_B_E: np.ndarray
+    joints: JointState
+    camera: CameraModel
+    station: int
+    frame: int
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What only the simulator knows about the current pose, for scoring.
+
+    Attributes:
+        station: track station index.
+        deviation: the hidden platform deviation D (``T_B_B'``).
+        T_W_B_nominal: nominal base pose ``T_W_S_k @ T_S_B``.
+        T_W_B_true: true base pose ``T_W_B_nominal @ D``.
+        T_B_E: tool pose in B from FK (the same as the controller reports; the mechanism has no
+            kinematic error in this simulator).
+        T_E_C: the true hand-eye mounting X.
+        T_W_C: true camera pose in W (OpenCV convention), read back from MuJoCo.
+        T_W_T: true marker poses in W for every station, keyed ``(station, datum)``.
+        connect_residual: largest loop-closure gap of the posed model, m.
+    """
+
+    station: int
+    deviation: Deviation
+    T_W_B_nominal: np.ndarray
+    T_W_B_true: np.ndarray
+    T_B_E: np.ndarray
+    T_E_C: np.ndarray
+    T_W_C: np.ndarray
+    T_W_T: Mapping[tuple[int, int], np.ndarray] = field(repr=False)
+    connect_residual: float = 0.0
+
+    def T_C_T(self, datum: int = 0, station: int | None = None) -> np.ndarray:
+        """True pose of a marker in the camera frame (default: the current station's primary)."""
+        k = self.station if station is None else station
+        return np.linalg.inv(self.T_W_C) @ self.T_W_T[(k, datum)]
+
+    @property
+    def T_B_C_true(self) -> np.ndarray:
+        """True camera pose expressed in the NOMINAL base frame: ``D @ T_B_E @ X``."""
+        return np.linalg.inv(self.T_W_B_nominal) @ self.T_W_C
+
+
+def marker_poses_W() -> dict[tuple[int, int], np.ndarray]:
+    """True (= nominal: the workpiece is fixed) pose of every datum marker in W, ``(station, datum)``."""
+    return {(k, j): _frozen(T_W_P @ T_P_datum(k, j)) for k in range(len(STATION_X)) for j in (0, 1)}
+
+
+def _pose_from_mj(xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(xmat).reshape(3, 3)
+    T[:3, 3] = xpos
+    return T
+
+
+@lru_cache(maxsize=8)
+def _distortion_maps(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    # For every pixel of the distorted depth image, the ideal-render pixel it shows (the same
+    # map `vision.camera.SensorModel` uses for the RGB image).
+    u, v = np.meshgrid(np.arange(camera.width, dtype=float), np.arange(camera.height, dtype=float))
+    src = camera.undistort_pixels(np.column_stack([u.ravel(), v.ravel()]))
+    shape = (camera.height, camera.width)
+    return src[:, 0].reshape(shape).astype(np.float32), src[:, 1].reshape(shape).astype(np.float32)
+
+
+class SimStation:
+    """The simulated station: one robot on the track, the workpiece, the camera on E.
+
+    Args:
+        station: the track station the carriage starts at.
+        deviations: D per station index (e.g. from a scenario); stations not listed get the
+            seeded model's draw ``random_deviation(seed + station, bounds)``.
+        seed: seeds the deviation model and the sensor noise.
+        sensor: optional image degradations (noise, blur, distortion), `vision.camera.SensorModel`.
+        camera: ideal intrinsics of the render (default: the paper's 512², fovy 60°).
+        T_E_C: the TRUE camera mounting X (default `robot.camera_mount.T_E_C_MOUNT`).
+        layout: the datum marker layout (default `vision.marker.DEFAULT_LAYOUT`).
+        bounds: deviation bounds for the seeded draws.
+        robot: kinematics (default `TriMule()` on `robot/trimule.toml`).
+
+    The robot starts at its home pose. Construct, pose, render, ``close()`` (or use ``with``).
+    """
+
+    def __init__(
+        self,
+        station: int = 0,
+        *,
+        deviations: Mapping[int, Deviation] | None = None,
+        seed: int = 0,
+        sensor: SensorModel | None = None,
+        camera: CameraModel = PAPER_CAMERA,
+        T_E_C: np.ndarray = T_E_C_MOUNT,
+        layout: MarkerLayout = DEFAULT_LAYOUT,
+        bounds: DeviationBounds | None = None,
+        robot: TriMule | None = None,
+    ) -> None:
+        if camera.has_distortion:
+            raise StationError("camera: pass the ideal (undistorted) render camera; distortion goes in `sensor`")
+        self.robot = robot or TriMule()
+        self.ideal_camera = camera
+        self.sensor = sensor or SensorModel()
+        self.camera = self.sensor.camera_for(camera)
+        """Intrinsics of the delivered images (ideal camera plus the sensor's distortion)."""
+        self.layout = layout
+        self._X = _frozen(T_E_C)
+        self._seed = int(seed)
+        self._bounds = bounds
+        self._deviations = dict(deviations or {})
+        self._rng = np.random.default_rng(self._seed)
+        xml, assets = station_mjcf(SceneSpec(T_E_C=self._X, camera=camera, layout=layout, params=self.robot.params))
+        self.model = mujoco.MjModel.from_xml_string(xml, assets)
+        self.data = mujoco.MjData(self.model)
+        self._mocap = self.model.body(BASE_BODY).mocapid[0]
+        self._cam_id = self.model.camera(CAMERA_NAME).id
+        self._ee_id = self.model.body(EE_BODY).id
+        self._markers_W = marker_poses_W()
+        self._renderer: mujoco.Renderer | None = None
+        self._owner: int | None = None
+        self._frame = 0
+        self._station = -1
+        self._deviation = Deviation()
+        self._joints = self.robot.home()
+        self._residual = 0.0
+        self.move_to(station)
+        self.set_joints(self._joints)
+
+    # ------------------------------------------------------------------ posing
+
+    @property
+    def station(self) -> int:
+        """Index of the station the carriage is at."""
+        return self._station
+
+    @property
+    def joints(self) -> JointState:
+        """The commanded joint state."""
+        return self._joints
+
+    @property
+    def connect_residual(self) -> float:
+        """Largest loop-closure (``connect`` equality) gap of the current pose, m."""
+        return self._residual
+
+    @property
+    def T_B_E(self) -> np.ndarray:
+        """Controller-reported tool pose, FK of the commanded joints, in the nominal base B."""
+        return self.robot.tool_pose(self._joints)
+
+    def deviation_for(self, station: int) -> Deviation:
+        """D that `move_to(station)` applies when given none: the configured one or the seeded draw."""
+        if station in self._deviations:
+            return self._deviations[station]
+        return random_deviation(self._seed + station, self._bounds)
+
+    def move_to(self, station: int, deviation: Deviation | None = None) -> None:
+        """Relocate the carriage to ``station`` and apply its deviation D (the joints are kept).
+
+        Args:
+            station: index into `robot.track.STATION_X`.
+            deviation: D to apply; default `deviation_for(station)`.
+        """
+        if not isinstance(station, int | np.integer) or not 0 <= station < len(STATION_X):
+            raise StationError(f"station: expected an integer in 0..{len(STATION_X) - 1}, got {station!r}")
+        D = deviation if deviation is not None else self.deviation_for(int(station))
+        T_true = T_W_B_nominal(int(station)) @ D.matrix
+        self.data.mocap_pos[self._mocap] = T_true[:3, 3]
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, T_true[:3, :3].ravel())
+        self.data.mocap_quat[self._mocap] = quat
+        self._station, self._deviation = int(station), D
+        self._forward()
+
+    def set_joints(self, joints: JointState) -> float:
+        """Pose the mechanism: write EVERY joint (passive ones included) and run ``mj_forward``.
+
+        Returns:
+            The loop-closure residual, m.
+
+        Raises:
+            StationError: the joints do not close the loops (residual > `RESIDUAL_LIMIT`), i.e.
+                the state was not produced by the kinematics; the previous pose is restored.
+        """
+        previous = self._joints
+        self._joints = joints
+        self._forward()
+        if not self._residual <= RESIDUAL_LIMIT:
+            bad = self._residual
+            self._joints = previous
+            self._forward()
+            raise StationError(f"joint state does not close the mechanism's loops: residual {bad:.3e} m")
+        return self._residual
+
+    def set_tool_pose(
+        self,
+        tool_tip_B: np.ndarray,
+        tool_axis_B: np.ndarray,
+        *,
+        C_previous: float | None = None,
+    ) -> JointState:
+        """Move the tool tip/axis (nominal B) through the closed-form IK; returns the joints.
+
+        ``C_previous`` defaults to the current C, keeping the wrist continuous. Raises
+        `robot.errors.UnreachableError` (naming the limit) when the pose cannot be reached.
+        """
+        c_prev = self._joints.C if C_previous is None else C_previous
+        joints = self.robot.inverse(tool_tip_B, tool_axis_B, C_previous=c_prev)
+        self.set_joints(joints)
+        return joints
+
+    def _forward(self) -> None:
+        set_joint_qpos(self.model, self.data, self._joints)
+        mujoco.mj_forward(self.model, self.data)
+        self._residual = connect_residual(self.model, self.data)
+
+    # ------------------------------------------------------------------ rendering
+
+    def _renderer_here(self) -> mujoco.Renderer:
+        me = threading.get_ident()
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.ideal_camera.height, self.ideal_camera.width)
+            self._owner = me
+        elif self._owner != me:
+            raise StationError(
+                "SimStation renders from one thread only (its GL context is current there): "
+                f"created in thread {self._owner}, called from {me}; use StationThread"
+            )
+        return self._renderer
+
+    def render_ideal(self, *, rgb: bool = True, depth: bool = True) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The raw pinhole render from the eye camera: (H, W, 3) uint8 and (H, W) float32 z-depth (m)."""
+        r = self._renderer_here()
+        r.update_scene(self.data, camera=self._cam_id)
+        image = r.render() if rgb else None
+        z = None
+        if depth:
+            r.enable_depth_rendering()
+            try:
+                z = r.render()
+            finally:
+                r.disable_depth_rendering()
+        return image, z
+
+    def capture(self) -> Capture:
+        """Render the eye camera and apply the sensor model: what the measurement pipeline gets."""
+        image, z = self.render_ideal()
+        assert image is not None and z is not None
+        rgb = self.sensor.apply(image, self.ideal_camera, rng=self._rng)
+        if self.camera.has_distortion:
+            mx, my = _distortion_maps(self.camera)
+            z = cv2.remap(z, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        self._frame += 1
+        return Capture(
+            rgb=rgb,
+            depth=z,
+            T_B_E=_frozen(self.T_B_E),
+            joints=self._joints,
+            camera=self.camera,
+            station=self._station,
+            frame=self._frame,
+        )
+
+    def truth(self) -> GroundTruth:
+        """Ground truth of the current pose (never hand this to the measurement pipeline)."""
+        T_W_Cmj = _pose_from_mj(self.data.cam_xpos[self._cam_id], self.data.cam_xmat[self._cam_id])
+        T_nom = T_W_B_nominal(self._station)
+        return GroundTruth(
+            station=self._station,
+            deviation=self._deviation,
+            T_W_B_nominal=_frozen(T_nom),
+            T_W_B_true=_frozen(T_nom @ self._deviation.matrix),
+            T_B_E=_frozen(self.T_B_E),
+            T_E_C=self._X,
+            T_W_C=_frozen(T_W_Cmj @ FLIP_YZ),
+            T_W_T=self._markers_W,
+            connect_residual=self._residual,
+        )
+
+    def capture_with_truth(self) -> tuple[Capture, GroundTruth]:
+        """`capture` and `truth` of the same pose."""
+        return self.capture(), self.truth()
+
+    def render_overview(
+        self,
+        *,
+        lookat: tuple[float, float, float] | None = None,
+        distance: float = 4.5,
+        azimuth: float = 60.0,
+        elevation: float = -20.0,
+    ) -> np.ndarray:
+        """An RGB picture of the station from a free camera (for UIs and docs), same image size.
+
+        The scene's clipping planes are the eye camera's (0.2-0.6 m), so they are widened for
+        this one render and restored. Angles in degrees, distance in m, lookat in W.
+        """
+        r = self._renderer_here()
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = lookat if lookat is not None else self.data.xpos[self._ee_id]
+        cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+        vis = self.model.vis.map
+        znear, zfar = vis.znear, vis.zfar
+        try:
+            vis.znear, vis.zfar = 0.05, 40.0
+            r.update_scene(self.data, camera=cam)
+            return r.render()
+        finally:
+            vis.znear, vis.zfar = znear, zfar
+
+    def close(self) -> None:
+        """Free the renderer (call from the rendering thread)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._owner = None
+
+    def __enter__(self) -> SimStation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class StationThread:
+    """A `SimStation` owned by a dedicated worker thread; calls from any thread run there, in order.
+
+    Example::
+
+        with StationThread(lambda: SimStation(station=1, seed=3)) as st:
+            st.call(SimStation.set_tool_pose, tip, axis)
+            capture = st.call(SimStation.capture)
+
+    Args:
+        factory: builds the station; it runs on the worker thread, so the GL context lives there.
+    """
+
+    def __init__(self, factory: Callable[[], SimStation]) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="station-render")
+        self._station = self._pool.submit(factory).result()
+
+    def submit(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> Future[T]:
+        """Queue ``fn(station, *args, **kwargs)`` on the worker thread; returns its future."""
+        return self._pool.submit(fn, self._station, *args, **kwargs)
+
+    def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Run ``fn(station, *args, **kwargs)`` on the worker thread and wait for the result."""
+        return self.submit(fn, *args, **kwargs).result()
+
+    def close(self) -> None:
+        """Close the station on its thread and stop the worker."""
+        try:
+            self._pool.submit(self._station.close).result()
+        finally:
+            self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> StationThread:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
