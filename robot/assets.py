@@ -52,6 +52,7 @@ import dataclasses
 import filecmp
 import hashlib
 import importlib
+import inspect
 import itertools
 import json
 import math
@@ -236,7 +237,7 @@ def robot_meshes(params: TriMuleParams) -> dict[str, trimesh.Trimesh]:
         _box((-0.04, min(s_P[1], 0.0) - 0.03, min(s_P[2], 0.0) - 0.03), (0.04, 0.03, 0.03)),  # arm to s_P
         _ball(0.045, s_P),
         *(_cyl(HINGE_RADIUS + 0.012, -0.08, 0.08, "y", at=p) for p in a_pts),
-        _cyl(0.1, 0.06, c_top),  # C-axis housing
+        _cyl(0.1, 0.05, c_top),  # C-axis housing
     )
     wrist_c = _union(
         _cyl(0.1, -0.09, -0.05),
@@ -246,10 +247,17 @@ def robot_meshes(params: TriMuleParams) -> dict[str, trimesh.Trimesh]:
     L_t = g.L_t
     spindle = _union(
         _cyl(0.04, -0.04, L_t - 0.12),
-        _cyl(0.018, L_t - 0.12, L_t - 0.05),  # chuck
-        _cyl(0.004, L_t - 0.05, L_t),  # drill
+        _cyl(0.018, L_t - 0.125, L_t - 0.05),  # chuck (ends overlap: no coplanar faces)
+        _cyl(0.004, L_t - 0.055, L_t),  # drill
     )
-    camera = _union(_box((-0.018, -0.015, -0.062), (0.018, 0.015, -0.012)), _cyl(0.012, -0.012, 0.0))
+    body_centre_C = np.array([0.0, 0.0, -0.037])
+    body_centre_E = np.asarray(T_E_C_MOUNT)[:3, :3] @ body_centre_C + np.asarray(T_E_C_MOUNT)[:3, 3]
+    spindle_axis_C = np.linalg.solve(np.asarray(T_E_C_MOUNT), [0.0, 0.0, body_centre_E[2], 1.0])[:3]
+    camera = _union(
+        _box((-0.018, -0.015, -0.062), (0.018, 0.015, -0.012)),
+        _cyl(0.012, -0.015, 0.0),  # lens, front at the optical centre
+        trimesh.creation.cylinder(0.006, segment=[body_centre_C, spindle_axis_C], sections=_SECTIONS // 2),  # bracket
+    )
     return {
         "machine_frame": machine_frame,
         "three_in_one_link": three_in_one,
@@ -542,7 +550,7 @@ def generate(out_dir: Path | str = ASSETS_DIR, params: TriMuleParams | None = No
         out_dir: the assets directory (meshes go to ``out_dir/meshes``).
         params: the parameter set; defaults to ``robot/trimule.toml``.
         mjcf: also write ``trimule.xml`` through ``robot.mjcf.write_robot_mjcf`` if it exists
-            (it always uses the default parameters).
+            (given ``params`` if its signature takes them).
     """
     params = params or default_params()
     out = Path(out_dir)
@@ -557,7 +565,8 @@ def generate(out_dir: Path | str = ASSETS_DIR, params: TriMuleParams | None = No
         written.append(Path(rel))
     writer = _mjcf_writer() if mjcf else None
     if writer is not None:
-        writer(out / MJCF)
+        takes_params = "params" in inspect.signature(writer).parameters
+        writer(out / MJCF, params=params) if takes_params else writer(out / MJCF)
         written.append(Path(MJCF))
     elif mjcf:
         print("note: robot.mjcf.write_robot_mjcf not found; assets/trimule.xml not written", file=sys.stderr)
