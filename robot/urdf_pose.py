@@ -16,16 +16,28 @@ The URDF is an open tree (URDF cannot close loops); its movable joints carry the
 
 When the joint values come from `TriMule.inverse`, the loops close: ``rpr{i}_rod`` coincides with
 ``platform_a{i}`` and ``ups_rod`` with ``platform_s`` (``tests/test_assets.py``).
+
+In viser (the root is frame B; put it under a frame node posed at ``T_W_B``)::
+
+    from viser.extras import ViserUrdf
+    robot = ViserUrdf(server, load_robot_urdf(), root_node_name="/base")
+    robot.update_cfg(urdf_configuration(trimule.inverse(tip_B, axis_B)))
+
+With yourdfpy: ``urdf.update_cfg(urdf_configuration(js)); T_B_E = urdf.get_transform(LINK_E)``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from robot.kinematics import JointState
+
+if TYPE_CHECKING:
+    import yourdfpy
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 """The committed, generated assets (``python -m robot.assets`` writes them)."""
@@ -73,7 +85,7 @@ def urdf_configuration(joints: JointState, joint_names: Sequence[str] = URDF_JOI
     return np.array([float(getattr(joints, name)) for name in joint_names])
 
 
-def load_robot_urdf(path: Path | str = ROBOT_URDF_PATH, *, load_meshes: bool = True):  # -> yourdfpy.URDF
+def load_robot_urdf(path: Path | str = ROBOT_URDF_PATH, *, load_meshes: bool = True) -> yourdfpy.URDF:
     """Load the generated robot URDF with yourdfpy (meshes resolve relative to the file)."""
     import yourdfpy
 

@@ -61,10 +61,8 @@ def test_a_parameter_change_makes_the_assets_stale(tmp_path) -> None:
     changed.write_text(PARAMS_PATH.read_text().replace("L_t = 0.30", "L_t = 0.31"))
     params = load_params(changed)
     assert params.geometry.L_t == 0.31
-    fresh = tmp_path / "assets"
-    assets.generate(fresh, params, mjcf=False)
-    for rel in ("trimule.urdf", "meshes/spindle.stl"):
-        assert (fresh / rel).read_bytes() != (ASSETS_DIR / rel).read_bytes(), rel
+    stale = assets.stale_files(ASSETS_DIR, params)
+    assert {"trimule.urdf", "meshes/spindle.stl"} <= set(stale), stale
 
 
 def test_generation_is_deterministic(tmp_path) -> None:
@@ -139,6 +137,7 @@ def test_viser_loads_the_urdf_without_warnings(urdf, caplog) -> None:
             handle = ViserUrdf(server, urdf, root_node_name="/trimule")
             handle.update_cfg(urdf_configuration(TriMule().home(), handle.get_actuated_joint_names()))
             assert set(handle.get_actuated_joint_limits()) == set(URDF_JOINT_NAMES)
+            ViserUrdf(server, TRACK_URDF_PATH, root_node_name="/track")  # by path: yourdfpy resolves the meshes
         finally:
             server.stop()
     assert not caught, [f"{w.filename}:{w.lineno}: {w.message}" for w in caught]
