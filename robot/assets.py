@@ -127,14 +127,17 @@ def _T(translation: Sequence[float] = (0.0, 0.0, 0.0), rotation: Rotation | None
 _ALONG = {
     "x": Rotation.from_euler("y", 90.0, degrees=True),
     "y": Rotation.from_euler("x", -90.0, degrees=True),
-    "z": None,
+    "z": Rotation.identity(),
 }
+"""Rotation taking z onto each axis: cylinders are built along z and turned."""
 
 
-def _cyl(radius: float, z0: float, z1: float, axis: str = "z", at: Sequence[float] = (0.0, 0.0, 0.0)):
+def _cyl(
+    radius: float, z0: float, z1: float, axis: str = "z", at: Sequence[float] = (0.0, 0.0, 0.0)
+) -> trimesh.Trimesh:
     """A cylinder of ``radius`` along ``axis`` from ``z0`` to ``z1`` (on that axis), offset by ``at``."""
     rot = _ALONG[axis]
-    centre = np.asarray(at, dtype=float) + (rot.apply([0.0, 0.0, (z0 + z1) / 2]) if rot else [0, 0, (z0 + z1) / 2])
+    centre = np.asarray(at, dtype=float) + rot.apply([0.0, 0.0, (z0 + z1) / 2])
     return trimesh.creation.cylinder(radius, z1 - z0, sections=_SECTIONS, transform=_T(centre, rot))
 
 
