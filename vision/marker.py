@@ -45,7 +45,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays inside: identity equality, hashable
 class MarkerLayout:
     """A planar circle target, in the marker frame T (metres).
 

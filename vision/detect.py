@@ -1,0 +1,559 @@
+"""Circle-marker detection: blobs and edges (paper §5.1), sub-pixel centres, identification.
+
+Pipeline for one grey image:
+
+1. *Blob detection* as in the paper's V-Rep filter chain (invert, edge + blob): Otsu threshold,
+   then ``findContours(RETR_CCOMP)``; the marker's circles are the dark *holes* inside a bright
+   component (the white plate), so dark things outside the plate never become candidates.
+2. *Edge* check: an ellipse is fitted to each hole's edge (``fitEllipse`` on the contour). The
+   contour's radial deviation from that ellipse flags occluded or merged circles.
+3. *Identification* against the layout (`identify`): the four outer corners of the grid are the
+   maximum-area quadrilateral on the convex hull, the anchor is the corner whose blob is much
+   larger than its neighbours, the rotational sense fixes the rest (the camera sees the printed
+   face, never its mirror image); a homography from the corners predicts every circle, and
+   each must be matched uniquely.
+4. *Sub-pixel centre*: grey-weighted centroid, weights ``clip((b − I)/(b − k), 0, 1)`` with the
+   local white level b (ring just outside the edge) and black level k (core), inside the edge
+   ellipse grown by a few pixels. Measured on supersampled synthetic renders (tests,
+   ``test_vision_detect.py``), against the exact projected ellipse centre: the grey centroid is
+   5–10x more accurate than ``fitEllipse`` on the pixel contour (which is quantised to the
+   pixel grid), so the centroid is the measurement and the edge ellipse is only the ROI and the
+   shape check. This matches notes/peers-and-accuracy.md §4b A (0.01 vs 0.1 px class).
+
+What is measured is the centre of the *imaged ellipse*, not the image of the circle centre; the
+difference (perspective eccentricity) is corrected in `vision.pose`.
+
+Views that must not become a pose raise `RefusedView` with a reason: ``no_marker``, ``partial``
+(circles missing with the marker at the image border), ``occluded`` (missing or misshapen
+circles inside the frame), ``too_small``, ``blurred``, ``too_oblique``, ``not_identified``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from vision.camera import CameraModel
+from vision.exceptions import InputError, RefusedView
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Acceptance limits of the detector (pixels unless stated).
+
+    Attributes:
+        min_semi_minor_px: smallest accepted ellipse semi-minor axis; below it the centroid
+            loses its sub-pixel accuracy and the view is ``too_small``.
+        border_margin_px: circles whose grown ROI comes closer than this to the image border
+            are treated as cut off (``partial``).
+        max_edge_deviation_px: max radial deviation of a circle's contour from its fitted
+            ellipse, on top of the pixel quantisation; beyond it the circle is misshapen
+            (``occluded``).
+        max_blur_sigma_px: median edge spread (Gaussian-sigma equivalent) beyond which the view
+            is ``blurred``.
+        min_axis_ratio: smallest accepted minor/major axis ratio of the imaged circles, a
+            cheap tilt limit before any pose exists (0.34 ≈ cos 70°).
+        max_homography_rms_px: rms residual of the identified centres to the best homography;
+            ellipse centres deviate from a homography by the perspective eccentricity (< 1 px
+            for this marker in range), more means a wrong identification.
+        roi_grow_px: how far the centroid window extends past the fitted edge.
+        anchor_ratio: the anchor blob must be this much larger than its two nearest blobs.
+        min_gap_px: smallest edge-to-edge gap between neighbouring circles (conservative,
+            along semi-major axes); below it the centroid windows cannot be kept apart.
+    """
+
+    min_semi_minor_px: float = 2.5
+    border_margin_px: float = 1.0
+    max_edge_deviation_px: float = 1.0
+    max_blur_sigma_px: float = 1.5
+    min_axis_ratio: float = 0.34
+    max_homography_rms_px: float = 1.5
+    roi_grow_px: float = 2.5
+    anchor_ratio: float = 1.5
+    min_gap_px: float = 3.0
+
+
+@dataclass(frozen=True)
+class DetectionQuality:
+    """Figures of merit of one detection (pixels unless stated).
+
+    Attributes:
+        circles_found / circles_expected: identified circles vs layout.
+        marker_area_fraction: area of the grid's outer quadrilateral / image area.
+        min_semi_minor_px: smallest imaged semi-minor axis.
+        min_axis_ratio: smallest minor/major ratio (1 = square-on).
+        blur_sigma_px: median edge spread of the circles (≈0.4 for a sharp anti-aliased edge).
+        max_edge_deviation_px: largest contour-to-ellipse deviation.
+        homography_rms_px: rms of centres to the best-fit homography (eccentricity + noise).
+        centroid_edge_rms_px: rms difference between centroid and edge-ellipse centres.
+    """
+
+    circles_found: int
+    circles_expected: int
+    marker_area_fraction: float
+    min_semi_minor_px: float
+    min_axis_ratio: float
+    blur_sigma_px: float
+    max_edge_deviation_px: float
+    homography_rms_px: float
+    centroid_edge_rms_px: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Identified circles of one image, ordered by layout id.
+
+    Attributes:
+        centres_px: (N, 2) grey-centroid centres in image pixels (as imaged, distorted).
+        centres_ideal_px: (N, 2) the same, distortion removed (ideal pinhole pixels): the input
+            of pose estimation.
+        edge_centres_px: (N, 2) centres of the ellipses fitted to the edges (for comparison).
+        ellipses: (N, 5) edge ellipses: centre u, v, semi-major, semi-minor (px), angle (rad).
+        quality: figures of merit.
+        image_size: (width, height).
+    """
+
+    centres_px: np.ndarray
+    centres_ideal_px: np.ndarray
+    edge_centres_px: np.ndarray
+    ellipses: np.ndarray
+    quality: DetectionQuality
+    image_size: tuple[int, int]
+    layout: MarkerLayout = field(default=DEFAULT_LAYOUT, repr=False)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    centre: np.ndarray  # edge-ellipse centre (u, v)
+    axes: tuple[float, float]  # semi-major, semi-minor
+    angle: float  # rad
+    area: float  # contour area px²
+    deviation: float  # max radial deviation from the ellipse, px
+    bbox: tuple[int, int, int, int]  # x, y, w, h of the contour
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """uint8 (H, W) or (H, W, 3) RGB → uint8 (H, W) grey."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise InputError(f"image must be uint8, got {img.dtype}")
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    raise InputError(f"image must be (H, W) or (H, W, 3), got {img.shape}")
+
+
+def _ellipse_deviations(pts: np.ndarray, owner: np.ndarray, ell: np.ndarray) -> np.ndarray:
+    """Max radial distance (px) of each contour's points to its fitted ellipse.
+
+    ``pts`` (P, 2) are all contour points, ``owner`` (P,) the ellipse each belongs to, ``ell``
+    (E, 5) the ellipses (u, v, a, b, angle). The radial distance is the normalised radius error
+    scaled by the local radius (exact on a circle). The contour runs along the centres of the
+    boundary pixels, so a perfect circle already shows ~0.5–0.7 px; the caller subtracts that.
+    """
+    e = ell[owner]
+    d = pts - e[:, :2]
+    c, s = np.cos(e[:, 4]), np.sin(e[:, 4])
+    x = d[:, 0] * c + d[:, 1] * s
+    y = -d[:, 0] * s + d[:, 1] * c
+    rho = np.sqrt((x / e[:, 2]) ** 2 + (y / e[:, 3]) ** 2)
+    dev = np.abs(rho - 1.0) * np.hypot(x, y) / np.maximum(rho, 1e-9)
+    out = np.zeros(len(ell))
+    np.maximum.at(out, owner, dev)
+    return out
+
+
+def _candidates(grey: np.ndarray) -> list[_Candidate]:
+    _, binary = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hierarchy is None:
+        return []
+    kept, ells, areas = [], [], []
+    for cnt, h in zip(contours, hierarchy[0], strict=True):
+        if h[3] < 0 or len(cnt) < 12:  # outer boundaries, and holes too small to measure
+            continue
+        area = cv2.contourArea(cnt)
+        if area < 12.0:
+            continue
+        (u, v), (d1, d2), ang = cv2.fitEllipse(cnt)
+        # OpenCV returns full axes and the angle of the first axis in degrees.
+        if d1 >= d2:
+            a, b, theta = d1 / 2, d2 / 2, math.radians(ang)
+        else:
+            a, b, theta = d2 / 2, d1 / 2, math.radians(ang + 90.0)
+        if not (np.isfinite(a) and np.isfinite(b)) or b <= 0:
+            continue
+        kept.append(cnt)
+        ells.append((u, v, a, b, theta))
+        areas.append(area)
+    if not kept:
+        return []
+    ell = np.array(ells)
+    pts = np.concatenate([c.reshape(-1, 2) for c in kept]).astype(float)
+    owner = np.repeat(np.arange(len(kept)), [len(c) for c in kept])
+    dev = np.maximum(_ellipse_deviations(pts, owner, ell) - 0.75, 0.0)
+    return [
+        _Candidate(e[:2].copy(), (float(e[2]), float(e[3])), float(e[4]), ar, float(dv), cv2.boundingRect(c))
+        for e, ar, dv, c in zip(ell, areas, dev, kept, strict=True)
+    ]
+
+
+@lru_cache(maxsize=64)
+def _quads(n: int) -> np.ndarray:
+    return np.array(list(itertools.combinations(range(n), 4)))
+
+
+def identify(
+    centres: np.ndarray,
+    sizes: np.ndarray,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    *,
+    anchor_ratio: float = 1.5,
+    max_homography_rms_px: float = 1.5,
+) -> tuple[np.ndarray, float, float]:
+    """Match ``layout.count`` image blobs to the layout ids.
+
+    Args:
+        centres: (N, 2) blob centres in pixels, N = layout.count.
+        sizes: (N,) blob sizes (area or diameter; only ratios are used).
+        layout: the marker layout.
+        anchor_ratio: how much larger (in ``sizes``) the anchor must be than its neighbours.
+        max_homography_rms_px: acceptance limit of the final homography fit.
+
+    Returns:
+        (order, homography_rms_px, quad_area_px2): ``order[id]`` is the index into ``centres``
+        of circle ``id``.
+
+    Raises:
+        RefusedView("not_identified") when the corners, the anchor or a unique match fail.
+    """
+    pts = np.asarray(centres, dtype=float)
+    n = layout.count
+    if pts.shape != (n, 2):
+        raise InputError(f"identify: centres must be ({n}, 2), got {pts.shape}")
+    size = np.asarray(sizes, dtype=float).reshape(-1)
+    hull = cv2.convexHull(pts.astype(np.float32), returnPoints=False).reshape(-1)
+    if hull.size < 4:
+        raise RefusedView("not_identified", "the circle centres are collinear")
+    # The grid's outer corners = the largest-area quadrilateral with vertices on the hull
+    # (hull order kept, so every combination is a simple polygon).
+    combos = _quads(int(hull.size))
+    q = pts[hull[combos]]  # (M, 4, 2)
+    area = 0.5 * np.sum(
+        q[:, :, 0] * np.roll(q[:, :, 1], -1, axis=1) - np.roll(q[:, :, 0], -1, axis=1) * q[:, :, 1],
+        axis=1,
+    )
+    best = int(np.argmax(np.abs(area)))
+    corners = hull[combos[best]]
+    if area[best] < 0:  # make the order positive (clockwise on screen, y down) like the layout
+        corners = corners[::-1]
+    # Anchor: the corner blob much larger than its two nearest neighbours (a local ratio, so
+    # perspective size changes across the plate cancel).
+    ratios = []
+    for k in corners:
+        d = np.linalg.norm(pts - pts[k], axis=1)
+        nn = np.argsort(d)[1:3]
+        ratios.append(size[k] / max(float(np.mean(size[nn])), 1e-12))
+    ratios = np.array(ratios)
+    order_r = np.argsort(ratios)[::-1]
+    if ratios[order_r[0]] < anchor_ratio or ratios[order_r[1]] > 0.5 * (1 + anchor_ratio):
+        raise RefusedView(
+            "not_identified",
+            f"no unique anchor circle (corner size ratios {np.round(ratios, 2).tolist()}, need one >= {anchor_ratio})",
+        )
+    corners = np.roll(corners, -int(order_r[0]))
+    src = layout.centres[list(layout.corner_ids)].astype(np.float32)
+    H = cv2.getPerspectiveTransform(src, pts[corners].astype(np.float32))
+    pred = cv2.perspectiveTransform(layout.centres.reshape(-1, 1, 2), H).reshape(-1, 2)
+    d = np.linalg.norm(pred[:, None, :] - pts[None, :, :], axis=2)  # (id, blob)
+    order = np.argmin(d, axis=1)
+    # Match radius: a third of the local pitch in pixels, from the predicted neighbours.
+    pitch_px = np.min(np.linalg.norm(pred[:, None] - pred[None, :], axis=2) + np.eye(n) * 1e9, axis=1)
+    if len(set(order.tolist())) != n or np.any(d[np.arange(n), order] > pitch_px / 3):
+        raise RefusedView("not_identified", "the blobs do not match the marker layout")
+    Hf, _ = cv2.findHomography(layout.centres, pts[order], 0)
+    if Hf is None:
+        raise RefusedView("not_identified", "homography fit failed")
+    res = cv2.perspectiveTransform(layout.centres.reshape(-1, 1, 2), Hf).reshape(-1, 2) - pts[order]
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    if rms > max_homography_rms_px:
+        raise RefusedView(
+            "not_identified",
+            f"centres fit the layout homography with rms {rms:.2f} px > {max_homography_rms_px}",
+        )
+    return order, rms, float(abs(area[best]))
+
+
+def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grey-weighted centroids of all circles at once.
+
+    Args:
+        grey: the image.
+        ell: (N, 5) edge ellipses (u, v, a, b, angle).
+        grow: how far (px) the weight window extends past the edge.
+
+    Returns:
+        centres (N, 2) px, edge spread (N,) as a Gaussian sigma in px, gap (N,) px to the
+        nearest neighbour's edge (small gaps shrink the windows; the caller judges them).
+    """
+    u0, v0, a, b, th = ell.T
+    # Conservative edge-to-edge gap to the nearest neighbour (semi-major axes), so a window
+    # never reaches into the next circle at steep tilts.
+    dc = np.linalg.norm(ell[:, None, :2] - ell[None, :, :2], axis=2)
+    gapm = dc - a[:, None] - a[None, :]
+    np.fill_diagonal(gapm, np.inf)
+    gap = gapm.min(axis=1)
+    g = np.clip(np.minimum(grow, gap / 2 - 0.5), 0.5, grow)
+    ring_hi = np.maximum(np.minimum(g + 2.5, gap - 1.0), g + 0.5)
+    need = np.ceil(a + ring_hi).astype(int) + 1
+    centres = np.empty((len(ell), 2))
+    spread = np.empty(len(ell))
+    ok = np.empty(len(ell), dtype=bool)
+    # Batch circles of similar size in one square window size (the anchor is bigger).
+    small = need <= np.median(need) + 2
+    for sel in (np.flatnonzero(small), np.flatnonzero(~small)):
+        if sel.size:
+            centres[sel], spread[sel], ok[sel] = _centroid_batch(
+                grey, ell[sel], g[sel], ring_hi[sel], int(need[sel].max())
+            )
+    spread = np.where(ok, spread, np.inf)
+    return centres, spread, np.where(ok, gap, -np.inf)
+
+
+def _centroid_batch(
+    grey: np.ndarray, ell: np.ndarray, g: np.ndarray, ring_hi: np.ndarray, R: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f32 = np.float32
+    u0, v0, a, b, th = (c.astype(f32)[:, None, None] for c in ell.T)
+    g3, rh3 = g.astype(f32)[:, None, None], ring_hi.astype(f32)[:, None, None]
+    off = np.arange(-R, R + 1)
+    ui = np.rint(ell[:, 0]).astype(int)
+    vi = np.rint(ell[:, 1]).astype(int)
+    xi = ui[:, None, None] + off[None, None, :]  # (N, 1, S) pixel columns
+    yi = vi[:, None, None] + off[None, :, None]  # (N, S, 1) pixel rows
+    h, w = grey.shape
+    roi = grey[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)].astype(f32)
+    xx, yy = xi.astype(f32), yi.astype(f32)
+    dx, dy = xx - u0, yy - v0
+    cs, sn = np.cos(th), np.sin(th)
+    x = dx * cs + dy * sn
+    y = dy * cs - dx * sn
+    rho = np.sqrt((x / a) ** 2 + (y / b) ** 2)
+    # Approximate signed distance to the edge ellipse in px (exact on a circle):
+    # (rho - 1) times the local radius |(x, y)| / rho.
+    dist = (rho - 1.0) * np.sqrt(x * x + y * y) / np.maximum(rho, f32(1e-6))
+    inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+    ring = (dist >= g3) & (dist < rh3) & inside
+    core = dist < -np.minimum(f32(2.0), 0.5 * b)
+    win = (dist < g3) & inside
+    white = (roi * ring).sum(axis=(1, 2)) / np.maximum(ring.sum(axis=(1, 2)), 1)
+    black = (roi * core).sum(axis=(1, 2)) / np.maximum(core.sum(axis=(1, 2)), 1)
+    contrast = np.maximum(white - black, f32(1e-3))
+    wgt = np.clip((white[:, None, None] - roi) / contrast[:, None, None], 0.0, 1.0) * win
+    m00 = wgt.sum(axis=(1, 2), dtype=np.float64)
+    # Centroid in float64 about the integer window centre (keeps float32 rounding out).
+    cu = (wgt * off[None, None, :]).sum(axis=(1, 2), dtype=np.float64) / m00 + ui
+    cv = (wgt * off[None, :, None]).sum(axis=(1, 2), dtype=np.float64) / m00 + vi
+    # Edge spread: the band where the weight is between 1/4 and 3/4 is 1.349 sigma wide for a
+    # Gaussian-blurred step; its area over the perimeter (Ramanujan) is that width.
+    aa, bb = ell[:, 2], ell[:, 3]
+    hh = ((aa - bb) / (aa + bb)) ** 2
+    perim = np.pi * (aa + bb) * (1 + 3 * hh / (10 + np.sqrt(4 - 3 * hh)))
+    band = np.count_nonzero((wgt > 0.25) & (wgt < 0.75), axis=(1, 2))
+    ok = (white - black >= 10.0) & (m00 > 0)
+    return np.column_stack([cu, cv]), band / perim / 1.349, ok
+
+
+def detect_marker(
+    image: np.ndarray,
+    camera: CameraModel,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    config: DetectorConfig | None = None,
+) -> Detection:
+    """Find, identify and measure every circle of the marker in one image.
+
+    Args:
+        image: uint8 (H, W) grey or (H, W, 3) RGB, as produced by ``camera``.
+        camera: the camera (its distortion is removed from the measured centres).
+        layout: the marker layout.
+        config: acceptance limits.
+
+    Returns:
+        The detection, circles ordered by layout id.
+
+    Raises:
+        RefusedView: the view is partial, occluded, too small, blurred, too oblique or not
+            identifiable; ``.reason`` says which.
+    """
+    cfg = config or DetectorConfig()
+    grey = to_grey(image)
+    h, w = grey.shape
+    if (w, h) != (camera.width, camera.height):
+        raise InputError(f"image is {w} x {h}, camera is {camera.width} x {camera.height}")
+    cands = _candidates(grey)
+    n = layout.count
+    if not cands:
+        raise RefusedView("no_marker", "no dark circles inside a bright area")
+    # Keep blobs of marker size: the ordinary circles dominate the median area.
+    areas = np.array([c.area for c in cands])
+    med = float(np.median(areas))
+    sized = [c for c in cands if 0.2 * med <= c.area <= 5.0 * med]
+    good = [c for c in sized if c.deviation <= cfg.max_edge_deviation_px]
+    bad = [c for c in sized if c.deviation > cfg.max_edge_deviation_px]
+
+    def near_border(c: _Candidate) -> bool:
+        x, y, bw, bh = c.bbox
+        m = cfg.border_margin_px + cfg.roi_grow_px + 3.0
+        return x < m or y < m or x + bw > w - m or y + bh > h - m
+
+    if len(good) != n or any(near_border(c) for c in good):
+        if any(near_border(c) for c in sized) or len(good) < n and _plate_touches_border(grey):
+            raise RefusedView("partial", f"found {len(good)} of {n} circles; the marker is cut by the frame")
+        if bad:
+            worst = max(c.deviation for c in bad)
+            raise RefusedView(
+                "occluded",
+                f"found {len(good)} of {n} circles; {len(bad)} misshapen (edge deviates "
+                f"{worst:.1f} px from an ellipse)",
+            )
+        raise RefusedView("occluded", f"found {len(good)} of {n} circles")
+    semi_minor = np.array([c.axes[1] for c in good])
+    axis_ratio = np.array([c.axes[1] / c.axes[0] for c in good])
+    if semi_minor.min() < cfg.min_semi_minor_px:
+        raise RefusedView(
+            "too_small",
+            f"smallest circle is {semi_minor.min():.1f} px across its semi-minor axis "
+            f"(< {cfg.min_semi_minor_px}); move closer",
+        )
+    if axis_ratio.min() < cfg.min_axis_ratio:
+        tilt = math.degrees(math.acos(min(1.0, axis_ratio.min())))
+        raise RefusedView(
+            "too_oblique",
+            f"circles are foreshortened to {axis_ratio.min():.2f} (≈{tilt:.0f}° tilt, limit "
+            f"{math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
+        )
+    order, h_rms, quad_area = identify(
+        np.array([c.centre for c in good]),
+        np.array([c.area for c in good]),
+        layout,
+        anchor_ratio=cfg.anchor_ratio,
+        max_homography_rms_px=cfg.max_homography_rms_px,
+    )
+    ordered = [good[i] for i in order]
+    ellipses = np.array([[*c.centre, *c.axes, c.angle] for c in ordered])
+    centres, blur, gap = _grey_centroids(grey, ellipses, cfg.roi_grow_px)
+    if not np.all(np.isfinite(blur)):
+        k = int(np.argmax(~np.isfinite(blur)))
+        raise RefusedView("occluded", f"circle {k} has no contrast in its grey-level window")
+    if gap.min() < cfg.min_gap_px:
+        raise RefusedView(
+            "too_oblique",
+            f"circles {gap.min():.1f} px apart (< {cfg.min_gap_px}); view more square-on",
+        )
+    blur_med = float(np.median(blur))
+    if blur_med > cfg.max_blur_sigma_px:
+        raise RefusedView("blurred", f"edge spread {blur_med:.2f} px sigma > {cfg.max_blur_sigma_px} px")
+    edge = ellipses[:, :2].copy()
+    ideal = camera.undistort_pixels(centres) if camera.has_distortion else centres.copy()
+    quality = DetectionQuality(
+        circles_found=n,
+        circles_expected=n,
+        marker_area_fraction=quad_area / float(w * h),
+        min_semi_minor_px=float(semi_minor.min()),
+        min_axis_ratio=float(axis_ratio.min()),
+        blur_sigma_px=blur_med,
+        max_edge_deviation_px=float(max(c.deviation for c in good)),
+        homography_rms_px=h_rms,
+        centroid_edge_rms_px=float(np.sqrt(np.mean(np.sum((centres - edge) ** 2, axis=1)))),
+    )
+    for a in (centres, ideal, edge, ellipses):
+        a.setflags(write=False)
+    return Detection(centres, ideal, edge, ellipses, quality, (w, h), layout)
+
+
+def _plate_touches_border(grey: np.ndarray) -> bool:
+    # Cheap test used only to word a refusal: is there bright plate on the image border?
+    edge = np.concatenate([grey[0], grey[-1], grey[:, 0], grey[:, -1]])
+    return bool(np.mean(edge > 200) > 0.02)
+
+
+def draw_overlay(
+    image: np.ndarray,
+    detection: Detection | None,
+    *,
+    T_C_T: np.ndarray | None = None,
+    camera: CameraModel | None = None,
+    refusal: RefusedView | None = None,
+    axis_length: float = 0.04,
+) -> np.ndarray:
+    """RGB overlay for the UI: circles, ids, marker axes (x red, y green, z blue), status text.
+
+    Args:
+        image: the analysed image (grey or RGB uint8).
+        detection: the detection, or None (then only the refusal text is drawn).
+        T_C_T: optional marker pose in the camera (4x4, metres) to draw the axes.
+        camera: needed with ``T_C_T`` (projection with distortion).
+        refusal: optional refusal to print.
+        axis_length: length of the drawn axes in metres.
+    """
+    grey = to_grey(image)
+    out = cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
+    if detection is not None:
+        for i, (e, c) in enumerate(zip(detection.ellipses, detection.centres_px, strict=True)):
+            cv2.ellipse(
+                out,
+                (int(round(e[0] * 16)), int(round(e[1] * 16))),
+                (int(round(e[2] * 16)), int(round(e[3] * 16))),
+                math.degrees(e[4]),
+                0,
+                360,
+                (0, 200, 255),
+                1,
+                cv2.LINE_AA,
+                4,
+            )
+            p = (int(round(c[0])), int(round(c[1])))
+            cv2.drawMarker(out, p, (255, 0, 255), cv2.MARKER_CROSS, 6, 1)
+            cv2.putText(
+                out,
+                str(i),
+                (p[0] + 4, p[1] - 4),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                (255, 128, 0),
+                1,
+                cv2.LINE_AA,
+            )
+    if T_C_T is not None:
+        if camera is None:
+            raise InputError("draw_overlay: T_C_T needs camera")
+        T = np.asarray(T_C_T, dtype=float)
+        pts = np.array([[0, 0, 0], [axis_length, 0, 0], [0, axis_length, 0], [0, 0, axis_length]])
+        pc = (T[:3, :3] @ pts.T).T + T[:3, 3]
+        if np.all(pc[:, 2] > 1e-3):
+            px = camera.project(pc)
+            o = tuple(int(v) for v in np.round(px[0]))
+            for k, col in ((1, (255, 0, 0)), (2, (0, 255, 0)), (3, (0, 0, 255))):
+                cv2.line(out, o, tuple(int(v) for v in np.round(px[k])), col, 2, cv2.LINE_AA)
+    if refusal is not None:
+        cv2.putText(
+            out,
+            f"REFUSED: {refusal.reason}",
+            (8, 20),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.55,
+            (255, 40, 40),
+            1,
+            cv2.LINE_AA,
+        )
+    return out

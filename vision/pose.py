@@ -1,0 +1,567 @@
+"""Marker pose from one detection: PnP on circle centres, or the paper's pinhole + depth method.
+
+Frames: ``T_C_T`` is the pose of the marker frame T in the camera frame C (OpenCV camera,
+`vision.camera`; marker frame, `vision.marker`). Metres and radians.
+
+(b) PnP, the default (`solve_pnp`):
+
+1. ``solvePnPGeneric(SOLVEPNP_IPPE)`` gives both planar solutions. Square-on, OpenCV's IPPE can
+   return NaN rotation vectors (notes: rosys PR #479); non-finite solutions are dropped and
+   ``SOLVEPNP_SQPNP`` seeds the refinement instead.
+2. Each solution is refined with ``solvePnPRefineLM``.
+3. Perspective eccentricity: the detector measures the centre of the *imaged ellipse*, which is
+   not the image of the circle centre. The pose is refined by Gauss–Newton on the exact model
+   ``|measured − ellipse_centre(pose)|`` (dual-conic projection, `ellipse_centres`), started
+   from the LM pose: the correction is iterated from the estimated pose until it stops moving
+   (2–3 steps). Measured on synthetic renders: 0.3 m, 40° tilt, position error 0.10 mm →
+   0.001 mm and rotation 0.034° → 0.0004° (tests).
+4. The second planar solution is refined the same way when its fit is anywhere near; a small
+   ratio of the two reprojection errors with a visibly different pose means ``ambiguous``.
+5. Covariance of (δθ, δt) — a rotation perturbation ``R = exp([δθ]×) R_C_T`` and a translation
+   offset, both in C — from the reprojection Jacobian: ``σ² (JᵀJ)⁻¹`` with σ the a-priori pixel
+   sigma if given, else the residual rms (dof-corrected).
+
+(a) The paper's method, eq. 3–7 (`pose_from_depth`): pixel → angular position (eq. 4), depth,
+3D points in C (eq. 5), plate normal by a cross product (eq. 7). Eq. 5 as printed,
+``Z_C = (Z_far − Z_near)·ε``, drops ``Z_near`` and treats the depth buffer as linear; MuJoCo
+returns metric z-depth, so ``Z_C`` is that depth directly. Eq. 4 with pixel indices u from 0 is
+``tan β_x = (2(u + 0.5)/r_x − 1)·tan(α/2) = (u − c_x)/f``: the +0.5 puts pixel centres where the
+intrinsics have them. Depth is read at the sub-pixel centre by bilinear interpolation of 1/z,
+which is exact on a plane (inverse depth is affine in pixel coordinates there). A full pose is
+then the best rigid fit of the layout to the 3D points (`vision.compensation.fit_rigid`).
+
+Then eq. 6 of the paper with DESIGN.md's names: ``T_B_T = T_B_E @ X @ T_C_T`` (`marker_in_base`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vision.camera import DEPTH_RANGE, CameraModel
+from vision.compensation import fit_rigid
+from vision.detect import Detection, DetectorConfig, detect_marker, identify, to_grey
+from vision.exceptions import InputError, RefusedView
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+
+def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(T, dtype=float)
+    if a.shape != (4, 4):
+        raise InputError(f"{name} must be (4, 4), got {a.shape}")
+    return a
+
+
+def pose_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous matrix from a 3x3 rotation and a 3-vector."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def _rt_to_T(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    return pose_matrix(cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0], tvec)
+
+
+def project_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> np.ndarray:
+    """(N, 2) ideal-pinhole images of the circle *centres* (not the ellipse centres)."""
+    return _ellipse_centres_many(np.asarray(T_C_T, dtype=float)[None], K, layout, 0.0)[0]
+
+
+def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> np.ndarray:
+    """(N, 2) exact centres of the ellipses that the layout's circles image to (ideal pinhole).
+
+    With H = K [r1 r2 t] the plane-to-image homography, a circle (centre m = (a, b, 1), radius
+    ρ) has the dual conic Q* = m mᵀ − ρ² diag(1, 1, 0); the image dual conic is H Q* Hᵀ and
+    the ellipse centre is its last column, normalised. Written out (p = H m, h3 = 3rd row of H):
+    centre = (p_xy p_z − ρ² H[:2, :2] h3[:2]) / (p_z² − ρ² |h3[:2]|²).
+    """
+    return _ellipse_centres_many(np.asarray(T_C_T, dtype=float)[None], K, layout, 1.0)[0]
+
+
+def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float) -> np.ndarray:
+    # (P, 4, 4) poses → (P, N, 2); radius_scale 0 gives the projected circle centres.
+    H = np.einsum("ij,pjk->pik", K, Ts[:, :3][:, :, [0, 1, 3]])
+    m = np.column_stack([layout.centres, np.ones(layout.count)])
+    p = np.einsum("nk,pik->pni", m, H)
+    h3 = H[:, 2, :2]
+    r2 = (radius_scale * layout.radii) ** 2
+    num = p[..., :2] * p[..., 2:3] - r2[None, :, None] * np.einsum("pij,pj->pi", H[:, :2, :2], h3)[:, None, :]
+    den = p[..., 2] ** 2 - r2[None, :] * np.sum(h3**2, axis=1)[:, None]
+    return num / den[..., None]
+
+
+_STEP = 1e-6
+_DROT = np.array([Rotation.from_rotvec(s * _STEP * e).as_matrix() for e in np.eye(3) for s in (1.0, -1.0)])
+
+
+def _model_and_jacobian(
+    T: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Model centres (2N,) at T and their Jacobian (2N, 6) w.r.t. (δθ, δt) in C.
+
+    Perturbation: ``R = exp([δθ]×) R_C_T``, ``t = t_C_T + δt``. Central differences, batched over
+    the 12 perturbed poses: the model is smooth and cheap, and this keeps the exp map exact.
+    """
+    Ts = np.repeat(T[None], 13, axis=0)
+    Ts[1:7, :3, :3] = _DROT @ T[:3, :3]
+    for k in range(3):
+        Ts[7 + 2 * k, k, 3] += _STEP
+        Ts[8 + 2 * k, k, 3] -= _STEP
+    c = _ellipse_centres_many(Ts, K, layout, radius_scale).reshape(13, -1)
+    return c[0], ((c[1::2] - c[2::2]) / (2 * _STEP)).T
+
+
+def _apply_delta(T: np.ndarray, d: np.ndarray) -> np.ndarray:
+    out = T.copy()
+    out[:3, :3] = cv2.Rodrigues(d[:3].reshape(3, 1))[0] @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + d[3:]
+    return out
+
+
+def _gauss_newton(
+    T: np.ndarray,
+    img: np.ndarray,
+    K: np.ndarray,
+    layout: MarkerLayout,
+    radius_scale: float,
+    max_iterations: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise |img − model(T)| from a close start; returns T, residuals (N, 2), Jacobian."""
+    obs = img.reshape(-1)
+    for _ in range(max_iterations):
+        f, J = _model_and_jacobian(T, K, layout, radius_scale)
+        d = np.linalg.solve(J.T @ J, J.T @ (obs - f))
+        T = _apply_delta(T, d)
+        if abs(d).max() < 1e-9:  # < 1 nm and < 1 nrad: far below any measurable effect
+            break
+    f, J = _model_and_jacobian(T, K, layout, radius_scale)
+    return T, (obs - f).reshape(-1, 2), J
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One marker pose estimate.
+
+    Attributes:
+        T_C_T: pose of the marker in the camera (4x4, metres).
+        method: ``"pnp"``, ``"depth"`` (paper eq. 3–7) or ``"stock"``.
+        residuals_px: (N, 2) measured − modelled centre per circle (ideal pixels).
+        rms_px: rms of ``residuals_px`` (per point, 2D).
+        covariance: 6x6 covariance of (δθ [rad], δt [m]), both in C; None for "stock".
+        tilt_rad: angle between the line of sight to the marker origin and the plate normal.
+        ambiguity_ratio: rms of the second planar solution / rms of the chosen one (inf when
+            IPPE returned only one finite solution).
+        T_C_T_alt: the second planar solution, or None.
+        eccentricity_px: (N, 2) ellipse-centre minus circle-centre offsets that were removed.
+        normal_C: unit plate normal +z_T in C (for "depth": the eq. 7 cross product).
+        points_C: (N, 3) measured 3D circle centres in C ("depth" only), else None.
+    """
+
+    T_C_T: np.ndarray
+    method: str
+    residuals_px: np.ndarray
+    rms_px: float
+    covariance: np.ndarray | None
+    tilt_rad: float
+    ambiguity_ratio: float
+    T_C_T_alt: np.ndarray | None
+    eccentricity_px: np.ndarray
+    normal_C: np.ndarray
+    points_C: np.ndarray | None = None
+
+    @property
+    def std_translation_m(self) -> np.ndarray:
+        """1-sigma translation uncertainty along x, y, z of C (metres)."""
+        if self.covariance is None:
+            return np.full(3, np.nan)
+        return np.sqrt(np.diag(self.covariance)[3:])
+
+    @property
+    def std_rotation_rad(self) -> np.ndarray:
+        """1-sigma rotation uncertainty about x, y, z of C (radians)."""
+        if self.covariance is None:
+            return np.full(3, np.nan)
+        return np.sqrt(np.diag(self.covariance)[:3])
+
+
+def _rms(res: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+
+
+def _tilt(T_C_T: np.ndarray) -> float:
+    sight = T_C_T[:3, 3] / np.linalg.norm(T_C_T[:3, 3])
+    return float(math.atan2(np.linalg.norm(np.cross(sight, T_C_T[:3, 2])), abs(sight @ T_C_T[:3, 2])))
+
+
+def solve_pnp(
+    points_px: np.ndarray,
+    camera: CameraModel,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    *,
+    correct_eccentricity: bool = True,
+    max_iterations: int = 5,
+    pixel_sigma: float | None = None,
+) -> PoseEstimate:
+    """Planar PnP on measured ellipse centres (ideal pixels), with eccentricity correction.
+
+    Args:
+        points_px: (N, 2) measured centres in *ideal* (undistorted) pixels, ordered by id.
+        camera: the camera (only K is used: the points are already undistorted).
+        layout: the marker layout.
+        correct_eccentricity: remove the perspective offset of ellipse centres (iterated).
+        max_iterations: cap on correction iterations (it converges in 2–3).
+        pixel_sigma: a-priori centre sigma in pixels for the covariance; None → from residuals.
+
+    Returns:
+        The estimate. Ambiguity and tilt are reported, not judged: see `check_pose`.
+    """
+    img = np.asarray(points_px, dtype=float)
+    if img.shape != (layout.count, 2):
+        raise InputError(f"points_px must be ({layout.count}, 2), got {img.shape}")
+    K = camera.K
+    obj = layout.points_3d
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+    seeds = [
+        (r.reshape(3), t.reshape(3))
+        for r, t in zip(rvecs, tvecs, strict=True)
+        if np.all(np.isfinite(r)) and np.all(np.isfinite(t)) and t.reshape(3)[2] > 0
+    ]
+    if not seeds:  # NaN guard: IPPE square-on
+        ok, r, t = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok or not np.all(np.isfinite(r)):
+            raise RefusedView("bad_fit", "no finite PnP solution")
+        seeds = [(r.reshape(3), t.reshape(3))]
+
+    def refine(r: np.ndarray, t: np.ndarray) -> np.ndarray:
+        r2, t2 = cv2.solvePnPRefineLM(obj, img, K, None, r.reshape(3, 1).copy(), t.reshape(3, 1).copy())
+        return _rt_to_T(r2.reshape(3), t2.reshape(3))
+
+    # LM-refine both planar solutions on the raw centres; the better one is the working pose.
+    sols = sorted(
+        ((_rms(img - project_centres(T, K, layout)), T) for T in (refine(r, t) for r, t in seeds)),
+        key=lambda s: s[0],
+    )
+    scale = 1.0 if correct_eccentricity else 0.0
+    # Eccentricity: Gauss-Newton on the exact ellipse-centre model (the offsets change with the
+    # pose only to second order, so 2–3 steps from the LM pose converge).
+    T, res, J = _gauss_newton(sols[0][1], img, K, layout, scale, max_iterations)
+    rms = _rms(res)
+    ratio, T_alt = math.inf, None
+    # The other planar solution: only worth refining when its raw fit is anywhere near.
+    if len(sols) > 1 and sols[1][0] > 20 * max(sols[0][0], 1e-3):
+        T_alt = sols[1][1]
+        alt_model = _ellipse_centres_many(T_alt[None], K, layout, scale)[0]
+        ratio = _rms(img - alt_model) / max(rms, 1e-12)
+    elif len(sols) > 1:
+        T_alt, res_alt, _ = _gauss_newton(sols[1][1], img, K, layout, scale, max_iterations)
+        ratio = _rms(res_alt) / max(rms, 1e-12)
+        if ratio < 1.0:  # the other planar solution explains the ellipses better
+            T, T_alt, res = T_alt, T, res_alt
+            rms, ratio = _rms(res), 1.0 / ratio
+            J = _model_and_jacobian(T, K, layout, scale)[1]
+    ecc = ellipse_centres(T, K, layout) - project_centres(T, K, layout)
+    dof = 2 * layout.count - 6
+    sigma = pixel_sigma if pixel_sigma is not None else max(math.sqrt(float(np.sum(res**2)) / dof), 1e-4)
+    cov = sigma**2 * np.linalg.inv(J.T @ J)
+    return PoseEstimate(
+        T_C_T=T,
+        method="pnp",
+        residuals_px=res,
+        rms_px=rms,
+        covariance=cov,
+        tilt_rad=_tilt(T),
+        ambiguity_ratio=ratio,
+        T_C_T_alt=T_alt,
+        eccentricity_px=ecc,
+        normal_C=T[:3, 2].copy(),
+    )
+
+
+def _sample_inverse_depth(depth: np.ndarray, px: np.ndarray) -> np.ndarray:
+    # Bilinear interpolation of 1/z (affine on a plane → exact there).
+    h, w = depth.shape
+    u, v = px[:, 0], px[:, 1]
+    u0 = np.floor(u).astype(int)
+    v0 = np.floor(v).astype(int)
+    if np.any(u0 < 0) or np.any(v0 < 0) or np.any(u0 + 1 >= w) or np.any(v0 + 1 >= h):
+        raise RefusedView("no_depth", "a circle centre lies outside the depth map")
+    fu, fv = u - u0, v - v0
+    inv = 1.0 / depth.astype(float)
+    z_inv = (
+        inv[v0, u0] * (1 - fu) * (1 - fv)
+        + inv[v0, u0 + 1] * fu * (1 - fv)
+        + inv[v0 + 1, u0] * (1 - fu) * fv
+        + inv[v0 + 1, u0 + 1] * fu * fv
+    )
+    return 1.0 / z_inv
+
+
+def pose_from_depth(
+    points_px: np.ndarray,
+    depth: np.ndarray,
+    camera: CameraModel,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    *,
+    depth_range: tuple[float, float] = DEPTH_RANGE,
+) -> PoseEstimate:
+    """The paper's method (eq. 3–7) on measured centres and a metric z-depth map.
+
+    Args:
+        points_px: (N, 2) measured centres in ideal pixels, ordered by id. The depth map is
+            indexed in the same ideal pixel grid (MuJoCo renders depth without distortion).
+        depth: (H, W) metric z-depth in metres (MuJoCo's depth render).
+        camera: the camera; fovy and image size give eq. 3–4.
+        layout: the marker layout.
+        depth_range: (near, far) in metres; depths at or beyond them are refused.
+    """
+    px = np.asarray(points_px, dtype=float)
+    if px.shape != (layout.count, 2):
+        raise InputError(f"points_px must be ({layout.count}, 2), got {px.shape}")
+    dep = np.asarray(depth)
+    if dep.shape != (camera.height, camera.width):
+        raise InputError(f"depth must be {(camera.height, camera.width)}, got {dep.shape}")
+    z = _sample_inverse_depth(dep, px)
+    near, far = depth_range
+    if not np.all((z > near) & (z < far - 1e-6)):
+        raise RefusedView("no_depth", f"depth at a circle centre outside ({near}, {far}) m")
+    # eq. 3: alpha = 2 atan((d/2)/F); eq. 4 with pixel centres at u + 0.5.
+    half_x = math.atan((camera.width / 2) / camera.fx)
+    half_y = math.atan((camera.height / 2) / camera.fy)
+    beta_x = np.arctan((2 * (px[:, 0] + 0.5) / camera.width - 1) * math.tan(half_x))
+    beta_y = np.arctan((2 * (px[:, 1] + 0.5) / camera.height - 1) * math.tan(half_y))
+    pts = np.column_stack([z * np.tan(beta_x), z * np.tan(beta_y), z])  # eq. 5, metric depth
+    fit = fit_rigid(layout.points_3d, pts)
+    T = fit.M
+    c = list(layout.corner_ids)
+    tau1 = pts[c[1]] - pts[c[0]]  # along +x_T
+    tau2 = pts[c[3]] - pts[c[0]]  # along +y_T
+    n = np.cross(tau1, tau2)  # eq. 7: +z_T (into the plate)
+    n /= np.linalg.norm(n)
+    res = camera.K @ (T[:3, :3] @ layout.points_3d.T + T[:3, 3:4])
+    res_px = px - (res[:2] / res[2]).T
+    return PoseEstimate(
+        T_C_T=T,
+        method="depth",
+        residuals_px=res_px,
+        rms_px=float(np.sqrt(np.mean(np.sum(res_px**2, axis=1)))),
+        covariance=None,
+        tilt_rad=_tilt(T),
+        ambiguity_ratio=math.inf,
+        T_C_T_alt=None,
+        eccentricity_px=np.zeros_like(px),
+        normal_C=n,
+        points_C=pts,
+    )
+
+
+@dataclass(frozen=True)
+class PoseLimits:
+    """Acceptance limits on a pose estimate.
+
+    Attributes:
+        max_tilt_rad: grazing limit between line of sight and plate normal.
+        max_rms_px: rms reprojection limit (after eccentricity correction).
+        max_residual_px: per-circle residual limit (a displaced centre = occlusion/defect).
+        min_ambiguity_ratio: second planar solution must be at least this much worse ...
+        ambiguity_rotation_rad: ... unless both solutions are closer than this (square-on).
+    """
+
+    max_tilt_rad: float = math.radians(65.0)
+    max_rms_px: float = 0.25
+    max_residual_px: float = 0.6
+    min_ambiguity_ratio: float = 3.0
+    ambiguity_rotation_rad: float = math.radians(0.5)
+
+
+def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
+    """Refuse an estimate that is too oblique, fits badly or is ambiguous (raises RefusedView)."""
+    lim = limits or PoseLimits()
+    if est.tilt_rad > lim.max_tilt_rad:
+        raise RefusedView(
+            "too_oblique",
+            f"view is {math.degrees(est.tilt_rad):.1f}° off the plate normal "
+            f"(limit {math.degrees(lim.max_tilt_rad):.0f}°)",
+        )
+    worst = float(np.max(np.linalg.norm(est.residuals_px, axis=1)))
+    if est.rms_px > lim.max_rms_px or worst > lim.max_residual_px:
+        k = int(np.argmax(np.linalg.norm(est.residuals_px, axis=1)))
+        raise RefusedView(
+            "bad_fit",
+            f"reprojection rms {est.rms_px:.3f} px, circle {k} off by {worst:.3f} px "
+            f"(limits {lim.max_rms_px}/{lim.max_residual_px} px)",
+        )
+    if est.T_C_T_alt is not None and est.ambiguity_ratio < lim.min_ambiguity_ratio:
+        d = Rotation.from_matrix(est.T_C_T[:3, :3].T @ est.T_C_T_alt[:3, :3]).magnitude()
+        if d > lim.ambiguity_rotation_rad:
+            raise RefusedView(
+                "ambiguous",
+                f"the two planar solutions fit {est.ambiguity_ratio:.2f}x apart and differ by "
+                f"{math.degrees(d):.1f}°; tilt the camera 20–40° to the plate",
+            )
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """A detection with its accepted pose."""
+
+    detection: Detection
+    pose: PoseEstimate
+
+
+def measure_marker(
+    image: np.ndarray,
+    camera: CameraModel,
+    *,
+    depth: np.ndarray | None = None,
+    method: Literal["pnp", "depth"] = "pnp",
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    detector: DetectorConfig | None = None,
+    limits: PoseLimits | None = None,
+    correct_eccentricity: bool = True,
+    pixel_sigma: float | None = None,
+) -> Measurement:
+    """Detect, estimate and check: the one call for an image (raises `RefusedView`).
+
+    Args:
+        image: uint8 grey or RGB image of ``camera``.
+        camera: camera model (with the distortion the image has).
+        depth: metric z-depth map, required for ``method="depth"``.
+        method: ``"pnp"`` (default, accurate) or ``"depth"`` (the paper's eq. 3–7).
+        layout, detector, limits: marker layout and acceptance limits.
+        correct_eccentricity: PnP only.
+        pixel_sigma: PnP only, a-priori centre sigma for the covariance.
+    """
+    det = detect_marker(image, camera, layout, detector)
+    if method == "pnp":
+        est = solve_pnp(
+            det.centres_ideal_px,
+            camera,
+            layout,
+            correct_eccentricity=correct_eccentricity,
+            pixel_sigma=pixel_sigma,
+        )
+        check_pose(est, limits)
+    elif method == "depth":
+        if depth is None:
+            raise InputError("measure_marker(method='depth') needs depth")
+        est = pose_from_depth(det.centres_ideal_px, depth, camera, layout)
+        lim = limits or PoseLimits()
+        if est.tilt_rad > lim.max_tilt_rad:
+            check_pose(est, lim)
+    else:
+        raise InputError(f"method must be 'pnp' or 'depth', got {method!r}")
+    return Measurement(det, est)
+
+
+def marker_in_base(T_B_E: np.ndarray, X: np.ndarray, T_C_T: np.ndarray) -> np.ndarray:
+    """Paper eq. 6 with DESIGN.md's names: ``T_B_T = T_B_E @ X @ T_C_T`` (X = T_E_C)."""
+    return _check_pose(T_B_E, "T_B_E") @ _check_pose(X, "X") @ _check_pose(T_C_T, "T_C_T")
+
+
+@dataclass(frozen=True)
+class FusedPose:
+    """Marker pose fused over several views.
+
+    Attributes:
+        T_B_T: pose of the marker in B (4x4, metres).
+        covariance: 6x6 covariance of (δθ, δt) in B (rad, m).
+        rms_px: per-view rms reprojection residual (ellipse-centre model).
+    """
+
+    T_B_T: np.ndarray
+    covariance: np.ndarray
+    rms_px: np.ndarray
+
+
+def fuse_views(
+    T_B_C: Sequence[np.ndarray],
+    points_px: Sequence[np.ndarray],
+    camera: CameraModel,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    *,
+    T_B_T_init: np.ndarray | None = None,
+) -> FusedPose:
+    """One marker pose from several views: least squares on all reprojection residuals.
+
+    Args:
+        T_B_C: per view, the camera pose in B (``T_B_E @ X``), metres.
+        points_px: per view, (N, 2) measured centres in ideal pixels.
+        camera: the camera (K).
+        layout: the marker layout.
+        T_B_T_init: start value; default the chordal mean of per-view PnP poses.
+    """
+    if len(T_B_C) != len(points_px) or not T_B_C:
+        raise InputError(f"fuse_views: {len(T_B_C)} poses vs {len(points_px)} point sets")
+    K = camera.K
+    Ts = [_check_pose(T, "T_B_C") for T in T_B_C]
+    obs = [np.asarray(p, dtype=float) for p in points_px]
+    if T_B_T_init is None:
+        per = [Ts[i] @ solve_pnp(obs[i], camera, layout).T_C_T for i in range(len(Ts))]
+        R0 = Rotation.from_matrix(np.array([T[:3, :3] for T in per])).mean().as_matrix()
+        T0 = pose_matrix(R0, np.mean([T[:3, 3] for T in per], axis=0))
+    else:
+        T0 = _check_pose(T_B_T_init, "T_B_T_init")
+    inv = [np.linalg.inv(T) for T in Ts]
+
+    def apply(x: np.ndarray) -> np.ndarray:
+        return pose_matrix(Rotation.from_rotvec(x[:3]).as_matrix() @ T0[:3, :3], T0[:3, 3] + x[3:])
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        T = apply(x)
+        return np.concatenate(
+            [(ellipse_centres(Ti @ T, K, layout) - o).ravel() for Ti, o in zip(inv, obs, strict=True)]
+        )
+
+    sol = least_squares(resid, np.zeros(6), method="lm", xtol=1e-14, ftol=1e-14)
+    T = apply(sol.x)
+    r = sol.fun.reshape(len(Ts), -1, 2)
+    rms = np.sqrt(np.mean(np.sum(r**2, axis=2), axis=1))
+    dof = max(sol.fun.size - 6, 1)
+    s2 = max(float(sol.fun @ sol.fun) / dof, 1e-8)
+    cov = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
+    return FusedPose(T_B_T=T, covariance=cov, rms_px=rms)
+
+
+def stock_baseline(image: np.ndarray, camera: CameraModel, layout: MarkerLayout = DEFAULT_LAYOUT) -> PoseEstimate:
+    """The stock OpenCV baseline of issue 4: default SimpleBlobDetector + solvePnP ITERATIVE.
+
+    ``cv2.SimpleBlobDetector_create()`` with default parameters finds dark blobs; their order is
+    recovered with the same `identify` as the main detector (the baseline needs
+    correspondences, and this keeps the comparison about centres and pose, not bookkeeping);
+    ``cv2.solvePnP(..., flags=SOLVEPNP_ITERATIVE)`` with the camera's distortion.
+    """
+    grey = to_grey(image)
+    kps = cv2.SimpleBlobDetector_create().detect(grey)
+    if len(kps) != layout.count:
+        raise RefusedView("not_identified", f"SimpleBlobDetector found {len(kps)} of {layout.count} blobs")
+    pts = np.array([k.pt for k in kps], dtype=float)
+    sizes = np.array([k.size for k in kps], dtype=float) ** 2
+    order, _, _ = identify(pts, sizes, layout, max_homography_rms_px=5.0)
+    img = pts[order]
+    ok, r, t = cv2.solvePnP(layout.points_3d, img, camera.K, camera.dist_array, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok or not np.all(np.isfinite(r)):
+        raise RefusedView("bad_fit", "solvePnP ITERATIVE failed")
+    T = _rt_to_T(r, t)
+    proj, _ = cv2.projectPoints(layout.points_3d, r, t, camera.K, camera.dist_array)
+    res = img - proj.reshape(-1, 2)
+    return PoseEstimate(
+        T_C_T=T,
+        method="stock",
+        residuals_px=res,
+        rms_px=float(np.sqrt(np.mean(np.sum(res**2, axis=1)))),
+        covariance=None,
+        tilt_rad=_tilt(T),
+        ambiguity_ratio=math.inf,
+        T_C_T_alt=None,
+        eccentricity_px=np.zeros_like(img),
+        normal_C=T[:3, 2].copy(),
+    )
