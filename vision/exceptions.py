@@ -46,3 +46,7 @@ class DegenerateMotion(VisionError):
 
 class CalibrationFileError(VisionError):
     """A hand–eye calibration file is missing, malformed or fails validation (names the key)."""
+
+
+class InconsistentSamples(VisionError):
+    """Hand–eye samples whose robot and camera motions disagree (wrong pairing, moved target)."""

@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vision.camera import CameraModel
 from vision.exceptions import InputError
@@ -85,8 +86,6 @@ def look_at_pose(
     ``tilt_azimuth_rad`` (in the plate plane, from x_T); ``roll_rad`` turns the camera about
     its optical axis; ``offset_px`` moves the marker centre away from the principal point.
     """
-    from scipy.spatial.transform import Rotation
-
     # Camera looking along +z_T at the marker (z_T into the plate): R_T_C = I for tilt 0.
     axis = np.array([-np.sin(tilt_azimuth_rad), np.cos(tilt_azimuth_rad), 0.0])
     R_T_C = Rotation.from_rotvec(axis * tilt_rad) * Rotation.from_rotvec([0, 0, roll_rad])
