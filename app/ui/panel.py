@@ -1,0 +1,302 @@
+"""One browser client's side panel: token gate, control lock, camera, workflow, motion, scenario,
+results.
+
+Every input callback first asks the arbiter whether this client holds control; a watcher's click
+only tells them who does. Workflow errors (`app.session.StepError`) are shown in the message line
+and as a toast, and change nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import viser
+
+from app.ui.scene import FRAME_NAMES
+
+if TYPE_CHECKING:
+    from app.ui.server import AppServer
+
+HELP_PATH = Path(__file__).resolve().parent.parent / "static" / "help.html"
+
+JOG_STEPS = {"1 mm / 0.5°": (0.001, 0.5), "5 mm / 2°": (0.005, 2.0), "20 mm / 5°": (0.020, 5.0)}
+"""Jog increment choices: (translation in m, rotation in degrees) per click."""
+
+TRANSLATE_BUTTONS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+"""Jog along the base axes X_B, Y_B, Z_B (Z_B points at the workpiece)."""
+
+TILT_BUTTONS = ("+Rx", "-Rx", "+Ry", "-Ry")
+"""Jog the tool axis about X_B and Y_B (rotation about the tool axis is free on a 5-DOF head)."""
+
+SCENARIO_KINDS = ("case-a", "case-b", "case-c", "random (seeded)", "typed values", "none")
+
+
+class ClientPanel:
+    """The side panel of one connected client."""
+
+    def __init__(self, app: AppServer, client: viser.ClientHandle) -> None:
+        self._app = app
+        self._client = client
+        self._id = client.client_id
+        self._built = False
+        self._last_motion_md = ""
+        self._last_guidance_md = ""
+        if app.gate.is_admitted(self._id):
+            self._build()
+        else:
+            self._build_gate()
+
+    @property
+    def admitted(self) -> bool:
+        return self._built
+
+    # ------------------------------------------------------------------ token gate
+
+    def _build_gate(self) -> None:
+        gui = self._client.gui
+        note = gui.add_markdown(
+            "**Access token required.** This server is reachable beyond this computer: type the token "
+            "printed in the terminal where `trimule serve` started."
+        )
+        field = gui.add_text("Token", "")
+        button = gui.add_button("Enter")
+
+        def submit(_: viser.GuiEvent) -> None:
+            if self._app.gate.admit(self._id, field.value):
+                for handle in (note, field, button):
+                    handle.remove()
+                self._build()
+            else:
+                self._client.add_notification("Wrong token", "Try again.", color="red", auto_close_seconds=4.0)
+
+        button.on_click(submit)
+
+    # ------------------------------------------------------------------ layout
+
+    def _build(self) -> None:
+        gui = self._client.gui
+        session = self._app.session
+        self._control_md = gui.add_markdown("")
+        with gui.add_folder("Control", expand_by_default=True):
+            take = gui.add_button("Take control", color="green")
+            release = gui.add_button("Release control")
+            help_button = gui.add_button("Help", icon=viser.Icon.HELP)
+        take.on_click(lambda _: self._take())
+        release.on_click(lambda _: self._release())
+        help_button.on_click(lambda _: self._show_help())
+
+        self._message_md = gui.add_markdown("")
+        with gui.add_folder("Camera (eye-in-hand)", expand_by_default=True):
+            self._image = gui.add_image(np.zeros((64, 64, 3), np.uint8), format="jpeg", jpeg_quality=80)
+            self._guidance_md = gui.add_markdown("")
+
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Workflow", viser.Icon.LIST_CHECK):
+            self._steps_md = gui.add_markdown("")
+            station = gui.add_dropdown("Station", [f"S{k}" for k in range(session.station_count())], initial_value="S0")
+            gui.add_button("Move to station").on_click(
+                self._guarded(lambda: session.move_to_station(int(station.value[1:])))
+            )
+            gui.add_button("Calibrate hand-eye").on_click(self._guarded(session.calibrate))
+            gui.add_button("Load calibration").on_click(self._guarded(session.load_calibration))
+            gui.add_button("Auto-align").on_click(self._guarded(session.auto_align))
+            gui.add_button("Capture marker", color="blue").on_click(self._guarded(session.capture))
+            gui.add_button("Estimate pose", color="blue").on_click(self._guarded(session.estimate))
+            gui.add_button("Compensate", color="blue").on_click(self._guarded(session.compensate))
+            gui.add_button("Preview").on_click(self._guarded(session.preview))
+            self._estimate_md = gui.add_markdown("")
+
+        with tabs.add_tab("Move", viser.Icon.ARROWS_MOVE):
+            self._deadman = gui.add_checkbox(
+                "Enable motion (deadman)", False, hint="Motion only while ticked; released on control change."
+            )
+            self._deadman.on_update(self._on_deadman)
+            gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP).on_click(self._on_estop)
+            gui.add_button("Reset e-stop").on_click(self._guarded(session.reset_estop))
+            self._jog_step = gui.add_dropdown("Jog step", tuple(JOG_STEPS), initial_value="5 mm / 2°")
+            translate = gui.add_button_group("Jog in B", TRANSLATE_BUTTONS)
+            tilt = gui.add_button_group("Tilt", TILT_BUTTONS)
+            translate.on_click(lambda e: self._on_jog(e.target.value))
+            tilt.on_click(lambda e: self._on_jog(e.target.value))
+            self._gizmo_box = gui.add_checkbox("Show gizmo", False, hint="Drag the gizmo to set a tool target.")
+            self._gizmo_box.on_update(lambda _: self._app.set_gizmo_visible(self._id, self._gizmo_box))
+            self._motion_md = gui.add_markdown("")
+
+        with tabs.add_tab("Scenario", viser.Icon.ADJUSTMENTS):
+            self._scenario_md = gui.add_markdown("")
+            kind = gui.add_dropdown("Deviation", SCENARIO_KINDS, initial_value="case-a")
+            seed = gui.add_number("Seed", 7, step=1)
+            t_mm = gui.add_vector3("Translation mm", (5.0, 5.0, 5.0), step=0.1)
+            r_deg = gui.add_vector3("Rotation deg (α,β,γ)", (0.0, 0.5, 0.5), step=0.01)
+            gui.add_button("Apply deviation").on_click(
+                self._guarded(
+                    lambda: session.set_deviation(
+                        kind.value, seed=int(seed.value), translation_mm=t_mm.value, rotation_deg=r_deg.value
+                    )
+                )
+            )
+            views = gui.add_number("Table V views", 10, min=3, max=30, step=1)
+            gui.add_button("Run Table V study").on_click(self._guarded(lambda: session.run_table_v(int(views.value))))
+            self._table_v_md = gui.add_markdown("")
+
+        with tabs.add_tab("Results", viser.Icon.TABLE):
+            self._results_md = gui.add_markdown("")
+            self._plot = gui.add_image(np.full((8, 8, 3), 255, np.uint8), format="png", visible=False)
+            for label, kind_ in (("Download JSON", "json"), ("Download CSV", "csv"), ("Download plot", "png")):
+                gui.add_button(label).on_click(lambda _, k=kind_: self._download(k))
+            for name in FRAME_NAMES:
+                box = gui.add_checkbox(f"Frame {name}", True)
+                box.on_update(lambda _, n=name, b=box: self._on_frame_toggle(n, b))
+        self._built = True
+        self.show_control(self._app.control.holder)
+        self.refresh()
+
+    # ------------------------------------------------------------------ input handling
+
+    def _guarded(self, action: Callable[[], object]) -> Callable[[viser.GuiEvent], None]:
+        """Wrap a session call: ignored unless this client holds control; errors go to the message line."""
+
+        def run(_: viser.GuiEvent) -> None:
+            if not self._require_control():
+                return
+            self._run(action)
+
+        return run
+
+    def _run(self, action: Callable[[], object]) -> None:
+        from app.session import StepError
+
+        try:
+            result = action()
+        except StepError as exc:
+            self.show_message(str(exc), error=True)
+            self._client.add_notification("Step refused", str(exc), color="red", auto_close_seconds=6.0)
+            return
+        if isinstance(result, str) and result:
+            self.show_message(result)
+
+    def _require_control(self) -> bool:
+        if self._app.control.is_holder(self._id):
+            return True
+        holder = self._app.control.holder
+        who = "nobody holds it: click Take control" if holder is None else f"client {holder} holds it"
+        self.show_message(f"Input ignored: you do not hold control ({who}).", error=True)
+        return False
+
+    def _take(self) -> None:
+        granted, message = self._app.control.take(self._id)
+        self.show_message(message, error=not granted)
+
+    def _release(self) -> None:
+        _, message = self._app.control.release(self._id)
+        self.show_message(message)
+
+    def _on_deadman(self, _: viser.GuiEvent) -> None:
+        if not self._app.control.is_holder(self._id):
+            if self._deadman.value:
+                self._deadman.value = False
+            self._require_control()
+            return
+        self._app.session.set_deadman(bool(self._deadman.value))
+
+    def _on_estop(self, _: viser.GuiEvent) -> None:
+        # Anyone who can see the robot may stop it: an e-stop is never gated on control.
+        self._app.session.estop()
+        self.show_message("E-STOP latched: motion stopped. Reset e-stop to continue.", error=True)
+
+    def _on_jog(self, button: str) -> None:
+        if not self._require_control():
+            return
+        step_m, step_deg = JOG_STEPS[self._jog_step.value]
+        sign = 1.0 if button[0] == "+" else -1.0
+        axis = button[1:]
+        if axis in ("X", "Y", "Z"):
+            self._run(lambda: self._app.session.jog_translate("XYZ".index(axis), sign * step_m))
+        else:
+            self._run(lambda: self._app.session.jog_tilt("xy".index(axis[1]), sign * math.radians(step_deg)))
+
+    def _on_frame_toggle(self, name: str, box: viser.GuiCheckboxHandle) -> None:
+        if not self._require_control():
+            return
+        self._app.scene.set_frame_visible(name, bool(box.value))
+
+    def _download(self, kind: str) -> None:
+        from app.session import StepError
+
+        session = self._app.session
+        try:
+            if kind == "json":
+                payload, name = session.results_json().encode(), "trimule-results.json"
+            elif kind == "csv":
+                payload, name = session.results_csv().encode(), "trimule-results.csv"
+            else:
+                payload, name = session.plot_png(), "trimule-errors.png"
+        except StepError as exc:
+            self.show_message(str(exc), error=True)
+            return
+        self._client.send_file_download(name, payload)
+        self.show_message(f"Sent {name} ({len(payload)} bytes).")
+
+    def _show_help(self) -> None:
+        with self._client.gui.add_modal("Help") as modal:
+            self._client.gui.add_html(_help_body())
+            self._client.gui.add_button("Close").on_click(lambda _: modal.close())
+
+    # ------------------------------------------------------------------ display
+
+    def show_control(self, holder: int | None) -> None:
+        if not self._built:
+            return
+        if holder is None:
+            text = "**Control: free.** Click *Take control* to operate; until then you watch."
+        elif holder == self._id:
+            text = f"**Control: you hold it** (client {self._id})."
+        else:
+            text = f"**Control: client {holder}** holds it. You are watching (client {self._id})."
+        self._control_md.content = text
+        if holder != self._id and self._deadman.value:
+            self._deadman.value = False
+
+    def show_message(self, text: str, *, error: bool = False) -> None:
+        if self._built:
+            self._message_md.content = f"**⚠ {text}**" if error else text
+
+    def show_live(self, live) -> None:
+        self._image.image = live.image
+        if live.guidance_md != self._last_guidance_md:
+            self._guidance_md.content = live.guidance_md
+            self._last_guidance_md = live.guidance_md
+
+    def refresh_motion(self) -> None:
+        md = self._app.session.motion_md()
+        if md != self._last_motion_md:
+            self._motion_md.content = md
+            self._last_motion_md = md
+
+    def refresh(self) -> None:
+        """Redraw the workflow, scenario and results text (after any session change)."""
+        if not self._built:
+            return
+        session = self._app.session
+        self._steps_md.content = session.steps_md()
+        self._scenario_md.content = session.scenario_md()
+        self._estimate_md.content = session.estimate_md()
+        self._results_md.content = session.results_md()
+        self._table_v_md.content = session.table_v_md()
+        plot = session.plot_image()
+        if plot is not None:
+            self._plot.image = plot
+            self._plot.visible = True
+        else:
+            self._plot.visible = False
+
+
+def _help_body() -> str:
+    """The body of `app/static/help.html`, for the in-app help modal."""
+    text = HELP_PATH.read_text(encoding="utf-8")
+    start, end = text.find("<body>"), text.rfind("</body>")
+    return text[start + 6 : end] if start >= 0 and end > start else text

@@ -1,0 +1,216 @@
+"""The shared 3D scene: track, stations, carriage, workpiece, plates, holes, datum markers, the
+TriMule (every limb, from the URDF), the camera frustum, toggleable frames and the preview paths.
+
+Everything is drawn in the world frame W (z up). Poses arrive as 4x4 ``T_W_x`` (pose of x in W)
+and are handed to viser as ``position`` + ``wxyz``. The scene shows the *simulated world*: the
+robot stands on its true base ``T_W_B' = T_W_B @ D``, the camera at its true mounting. Only the
+drawing uses those; the measurement pipeline never sees them (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+from scipy.spatial.transform import Rotation
+
+from robot import job, track
+
+FRAME_NAMES = ("B", "E", "C", "T")
+"""Frames the operator can toggle: base, end effector, camera, datum target."""
+
+PATH_COLOURS = {
+    "theoretical": (40, 170, 60),
+    "uncompensated": (220, 50, 40),
+    "compensated": (40, 90, 230),
+}
+"""Preview path colours (RGB): green where the holes are, red the uncorrected path, blue the corrected."""
+
+_R_T_IMAGE = np.diag([1.0, -1.0, -1.0])
+"""viser draws an image in its local x-y plane, facing +z, image-up along +y. The marker frame T has
+y down and z into the plate, so the image frame is T turned half a turn about x_T."""
+
+
+def pose_args(T: np.ndarray) -> dict[str, np.ndarray]:
+    """``position`` and ``wxyz`` keyword arguments for viser from a 4x4 pose."""
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    return {"position": np.asarray(T[:3, 3], dtype=float), "wxyz": np.array([w, x, y, z])}
+
+
+@dataclass(frozen=True)
+class RobotDrawing:
+    """What the scene needs each tick to draw the robot.
+
+    Attributes:
+        T_W_B: true base pose in W (4x4), deviation included.
+        T_B_E: end-effector pose in B from FK (4x4).
+        T_E_C: camera mounting in E (4x4), the simulator's true one.
+        urdf_cfg: joint values in the order of the URDF's actuated joints, or None if no URDF.
+    """
+
+    T_W_B: np.ndarray
+    T_B_E: np.ndarray
+    T_E_C: np.ndarray
+    urdf_cfg: np.ndarray | None
+
+
+class SceneView:
+    """Builds the static scene once and updates the moving parts.
+
+    Args:
+        server: the viser server (the scene is shared by every client).
+        urdf: a loaded ``yourdfpy.URDF`` of the robot as an open tree, rooted at B; None draws
+            the base and tool frames only.
+        fovy_rad: camera vertical field of view for the frustum.
+    """
+
+    def __init__(self, server: viser.ViserServer, urdf: object | None, *, fovy_rad: float) -> None:
+        self._server = server
+        scene = server.scene
+        scene.set_up_direction("+z")
+        scene.add_grid("/world/floor", width=14.0, height=6.0, cell_size=0.5, position=(3.75, 1.0, 0.0))
+        self._build_track(scene)
+        self._build_workpiece(scene)
+        self._robot_root = scene.add_frame("/world/robot", show_axes=False)
+        self._urdf = None
+        if urdf is not None:
+            from viser.extras import ViserUrdf
+
+            self._urdf = ViserUrdf(server, urdf, root_node_name="/world/robot")  # type: ignore[arg-type]
+        self._frames = {
+            "B": scene.add_frame("/world/frames/B", axes_length=0.25, axes_radius=0.008),
+            "E": scene.add_frame("/world/frames/E", axes_length=0.12, axes_radius=0.005),
+            "C": scene.add_frame("/world/frames/C", axes_length=0.08, axes_radius=0.004),
+            "T": scene.add_frame("/world/frames/T", axes_length=0.08, axes_radius=0.004),
+        }
+        self._frustum = scene.add_camera_frustum(
+            "/world/camera_frustum", fov=fovy_rad, aspect=1.0, scale=0.12, color=(250, 160, 20), thickness=0.003
+        )
+        self._paths: dict[str, viser.SceneNodeHandle] = {}
+        self._station_drawn = -1
+        self.gizmo = scene.add_transform_controls(
+            "/world/gizmo", scale=0.2, disable_sliders=True, visible=False, depth_test=False
+        )
+        """Tool-target gizmo in W; the server maps its drags (holder only) to a T_B_E target."""
+
+    # ------------------------------------------------------------------ static parts
+
+    def _build_track(self, scene: viser.SceneApi) -> None:
+        """Track and carriage from ``assets/track.urdf`` (joint ``carriage_x``), station marks."""
+        from viser.extras import ViserUrdf
+
+        from robot.urdf_pose import TRACK_URDF_PATH
+
+        self._track = ViserUrdf(self._server, TRACK_URDF_PATH, root_node_name="/world/track")
+        for k, x in enumerate(track.STATION_X):
+            scene.add_box(
+                f"/world/stations/S{k}", color=(230, 200, 40), dimensions=(0.04, 1.0, 0.004), position=(x, 0.0, 0.062)
+            )
+            scene.add_label(f"/world/stations/S{k}/label", f"S{k}", position=(0.0, -0.6, 0.05))
+
+    def _build_workpiece(self, scene: viser.SceneApi) -> None:
+        """Panel, plates (with their drilled holes) and datum markers from `robot.assets.workpiece_parts`,
+        and the printed marker picture on each datum's front face."""
+        import trimesh
+
+        from robot.assets import workpiece_parts
+        from robot.urdf_pose import ASSETS_DIR
+        from vision.marker import DEFAULT_LAYOUT, marker_texture
+
+        for part in workpiece_parts():
+            mesh = trimesh.load_mesh(ASSETS_DIR / part.mesh)
+            mesh.visual.face_colors = np.array(part.rgba) * 255
+            scene.add_mesh_trimesh(f"/world/workpiece/{part.name}", mesh, **pose_args(part.T_W_part))
+        texture = marker_texture(DEFAULT_LAYOUT, 2.5e-4).rgb()
+        mw, mh = DEFAULT_LAYOUT.plate_size
+        for k in range(len(track.STATION_X)):
+            for j in (0, 1):
+                T_W_Tj = job.T_W_P @ job.T_P_datum(k, j)
+                image_pose = T_W_Tj.copy()
+                image_pose[:3, :3] = T_W_Tj[:3, :3] @ _R_T_IMAGE
+                image_pose[:3, 3] += T_W_Tj[:3, :3] @ np.array([0.0, 0.0, -0.0003])
+                scene.add_image(
+                    f"/world/workpiece/datum_{k}_{j}/picture",
+                    texture,
+                    render_width=mw,
+                    render_height=mh,
+                    format="png",
+                    **pose_args(image_pose),
+                )
+
+    # ------------------------------------------------------------------ moving parts
+
+    def update_robot(self, drawing: RobotDrawing, station: int) -> None:
+        """Move the robot, carriage, frustum and the B/E/C frames (call at the UI tick rate)."""
+        T_W_E = drawing.T_W_B @ drawing.T_B_E
+        T_W_C = T_W_E @ drawing.T_E_C
+        with self._server.atomic():
+            args = pose_args(drawing.T_W_B)
+            self._robot_root.position, self._robot_root.wxyz = args["position"], args["wxyz"]
+            if self._urdf is not None and drawing.urdf_cfg is not None:
+                self._urdf.update_cfg(drawing.urdf_cfg)
+            if station != self._station_drawn:
+                self._track.update_cfg(np.array([track.STATION_X[station]]))
+                self._station_drawn = station
+            for name, T in (("B", drawing.T_W_B), ("E", T_W_E), ("C", T_W_C)):
+                args = pose_args(T)
+                self._frames[name].position, self._frames[name].wxyz = args["position"], args["wxyz"]
+            args = pose_args(T_W_C)
+            self._frustum.position, self._frustum.wxyz = args["position"], args["wxyz"]
+
+    def show_gizmo(self, visible: bool, T_W_E: np.ndarray) -> None:
+        """Show the gizmo at the current tool pose, or hide it."""
+        if visible:
+            args = pose_args(T_W_E)
+            self.gizmo.position, self.gizmo.wxyz = args["position"], args["wxyz"]
+        self.gizmo.visible = visible
+
+    def gizmo_pose_W(self) -> np.ndarray:
+        """The gizmo's pose in W (4x4)."""
+        w, x, y, z = self.gizmo.wxyz
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+        T[:3, 3] = self.gizmo.position
+        return T
+
+    def set_datum_frame(self, T_W_T: np.ndarray) -> None:
+        """Place the T frame (the datum of the current station)."""
+        args = pose_args(T_W_T)
+        self._frames["T"].position, self._frames["T"].wxyz = args["position"], args["wxyz"]
+
+    def set_frame_visible(self, name: str, visible: bool) -> None:
+        """Show or hide one of `FRAME_NAMES`."""
+        self._frames[name].visible = visible
+
+    def set_paths(self, paths_W: dict[str, np.ndarray], holes_W: dict[str, np.ndarray]) -> None:
+        """Draw the preview paths.
+
+        Args:
+            paths_W: kind ("theoretical", "uncompensated", "compensated") → (N, 3) tool-tip
+                polyline in W.
+            holes_W: kind → (H, 3) hole positions in W, drawn as points on that path.
+        """
+        self.clear_paths()
+        scene = self._server.scene
+        for kind, path in paths_W.items():
+            pts = np.asarray(path, dtype=float)
+            if len(pts) >= 2:
+                segments = np.stack([pts[:-1], pts[1:]], axis=1)
+                self._paths[kind] = scene.add_line_segments(
+                    f"/world/preview/{kind}", segments, PATH_COLOURS[kind], thickness=3.0, thickness_units="screen"
+                )
+        for kind, pts in holes_W.items():
+            self._paths[f"{kind}_holes"] = scene.add_point_cloud(
+                f"/world/preview/{kind}_holes",
+                np.asarray(pts, dtype=np.float32),
+                PATH_COLOURS[kind],
+                point_size=0.006,
+                point_shape="circle",
+                precision="float32",
+            )
+
+    def clear_paths(self) -> None:
+        for handle in self._paths.values():
+            handle.remove()
+        self._paths.clear()

@@ -1,0 +1,192 @@
+"""The browser app: a viser server around one operator `Session`.
+
+Layout: the shared 3D scene (`app.ui.scene`), and per client a side panel (`app.ui.panel`) with
+the control lock, the live eye-in-hand image, the workflow, motion, scenario and results tabs.
+Panels are per client so that the token gate and "you hold control" can differ per browser;
+the scene is shared, so everyone sees the same robot.
+
+Threads: viser's own server thread and callback pool; one UI tick thread (`AppServer._tick`)
+that pulls a live frame from the session's render thread and the robot state, and pushes both
+to the scene and every panel; long workflow steps run on the session's step worker.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no display here
+
+import numpy as np  # noqa: E402
+import viser  # noqa: E402
+
+from app.ui.control import AccessGate, ControlArbiter  # noqa: E402
+from app.ui.panel import ClientPanel  # noqa: E402
+from app.ui.scene import SceneView  # noqa: E402
+
+UI_RATE_HZ = 20.0
+"""Target rate of the camera panel and the robot drawing (the issue asks for >= 15 Hz)."""
+
+
+class AppServer:
+    """The running app: viser server + session + scene + per-client panels.
+
+    Args:
+        session: the operator session to drive (the server closes it on `stop`).
+        host: bind address; anything but loopback requires the printed token.
+        port: TCP port; 0 picks a free one (see `port`).
+        token: override the access token (tests); default: none on loopback, random otherwise.
+    """
+
+    def __init__(self, session, *, host: str = "127.0.0.1", port: int = 8080, token: str | None = None) -> None:
+        self.session = session
+        self.gate = AccessGate(token) if token is not None else AccessGate.for_host(host)
+        self.control = ControlArbiter()
+        self.server = viser.ViserServer(host=host, port=port, label="trimule-vision", verbose=False)
+        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.scene = SceneView(self.server, session.urdf(), fovy_rad=session.camera_fovy_rad())
+        self.scene.set_datum_frame(session.datum_pose_W())
+        self._panels: dict[int, ClientPanel] = {}
+        self._panels_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._frames_pushed = 0
+        self.control.on_change(self._control_changed)
+        self.server.on_client_connect(self._client_connected)
+        self.server.on_client_disconnect(self._client_disconnected)
+        session.on_change(self._session_changed)
+        self.scene.gizmo.on_update(self._gizmo_moved)
+        self._tick_thread = threading.Thread(target=self._tick, name="ui-tick", daemon=True)
+        self._tick_thread.start()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{self.port}/"
+
+    @property
+    def frames_pushed(self) -> int:
+        """Live frames pushed to the camera panel since start (for `bench_ui`)."""
+        return self._frames_pushed
+
+    def stop(self) -> None:
+        """Stop the tick thread, the viser server and the session."""
+        self._stop.set()
+        self._tick_thread.join(timeout=5.0)
+        self.server.stop()
+        self.session.close()
+
+    # ------------------------------------------------------------------ clients
+
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        panel = ClientPanel(self, client)
+        with self._panels_lock:
+            self._panels[client.client_id] = panel
+
+    def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        with self._panels_lock:
+            self._panels.pop(client.client_id, None)
+        if self.control.is_holder(client.client_id):
+            self.session.set_deadman(False)
+        self.control.client_left(client.client_id)
+        self.gate.forget(client.client_id)
+
+    def panels(self) -> list[ClientPanel]:
+        with self._panels_lock:
+            return list(self._panels.values())
+
+    def _control_changed(self, holder: int | None) -> None:
+        # Handing over control stops motion: the new holder starts with the deadman released.
+        self.session.set_deadman(False)
+        for panel in self.panels():
+            panel.show_control(holder)
+
+    def _session_changed(self) -> None:
+        preview = self.session.preview_paths()
+        if preview is None:
+            self.scene.clear_paths()
+        else:
+            self.scene.set_paths(*preview)
+        self.scene.set_datum_frame(self.session.datum_pose_W())
+        for panel in self.panels():
+            panel.refresh()
+
+    def set_gizmo_visible(self, client_id: int, box: viser.GuiCheckboxHandle) -> None:
+        """A panel's "Show gizmo" box: holder only; the gizmo appears at the current tool pose."""
+        if not self.control.is_holder(client_id):
+            return
+        d = self.session.robot_drawing()
+        self.scene.show_gizmo(bool(box.value), d.T_W_B @ d.T_B_E)
+
+    def _gizmo_moved(self, event: viser.TransformControlsEvent) -> None:
+        if event.client_id is None or not self.control.is_holder(event.client_id):
+            return  # a watcher's drag moves nothing
+        from app.session import StepError
+
+        T_W_B = self.session.robot_drawing().T_W_B
+        try:
+            self.session.set_gizmo_target(np.linalg.inv(T_W_B) @ self.scene.gizmo_pose_W())
+        except StepError as exc:
+            panel = self._panels.get(event.client_id)
+            if panel is not None:
+                panel.show_message(str(exc), error=True)
+
+    # ------------------------------------------------------------------ the UI tick
+
+    def _tick(self) -> None:
+        period = 1.0 / UI_RATE_HZ
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                station = self.session.status().station
+                self.scene.update_robot(self.session.robot_drawing(), station)
+                panels = [p for p in self.panels() if p.admitted]
+                if panels:
+                    live = self.session.live_view()
+                    for panel in panels:
+                        panel.show_live(live)
+                    self._frames_pushed += 1
+                for panel in panels:
+                    panel.refresh_motion()
+            except Exception as exc:  # keep the UI alive; the status line shows what broke
+                for panel in self.panels():
+                    panel.show_message(f"UI update failed: {exc}", error=True)
+                self._stop.wait(1.0)
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.perf_counter()
+
+
+def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None) -> None:
+    """Run the browser app until Ctrl-C (the `trimule serve` command).
+
+    Args:
+        host: bind address. Loopback needs no token; any other address prints a token that each
+            browser must type before it gets a panel.
+        port: TCP port (viser moves to the next free one if it is taken; the printed URL is right).
+        scenario: a scenario TOML; None starts the embedded default scene.
+    """
+    from app.session import Session
+
+    session = Session(scenario=Path(scenario) if scenario else None)
+    app = AppServer(session, host=host, port=port)
+    print(f"trimule-vision is up: {app.url}", flush=True)
+    if app.gate.required:
+        print(f"access token (type it in the browser panel): {app.gate.token}", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
