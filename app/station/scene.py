@@ -10,7 +10,7 @@ Frames and placement (DESIGN.md, `robot.track`, `robot.job`):
   frame's plane z_T = 0: the true marker pose is ``T_W_P @ T_P_datum(k, j)``. The steel plate's
   front face sits ``PAPER_THICKNESS`` behind it (z_P = +0.02 mm), the paper's thickness. The four
   holes are black paper-thin discs flush with the marker plane.
-* The marker image is `vision.marker.marker_texture` (0.1 mm per texel); it is applied through a
+* The marker image is `vision.marker.marker_texture` (<= 0.1 mm per texel, `texture_scale`); it is applied through a
   mesh with explicit texture coordinates so texel (c, r) lands exactly at
   ``pixel_to_marker @ (c, r, 1)``: a thin box with a 2D texture would be mapped per face
   by MuJoCo's own rules. The marker convention equals `robot.job`'s T frame (x right, y down,
@@ -19,6 +19,10 @@ Frames and placement (DESIGN.md, `robot.track`, `robot.job`):
   diag(1, -1, -1, 1)`` (MuJoCo cameras look down -z with +y up). fovy 60 deg; near/far are exact
   metres through ``<statistic extent="1"/>`` and ``<map znear zfar>`` (notes/stack-recipes.md §2).
 
+No multisampling (``offsamples="0"``): the marker circles are texture-filtered (mipmaps), so MSAA
+changes no circle centre (checked: identical centroid errors) and costs ~3x the render time on
+llvmpipe; only polygon edges (plate, holes) are aliased.
+
 Lighting: one directional "shop light" from above the track plus a weak headlight, no shadows
 (their cost is not worth it here), and matte paper (no specular) so the printed target is lit
 uniformly: a grey-weighted centroid then measures the true ellipse centre.
@@ -26,6 +30,7 @@ uniformly: a grey-weighted centroid then measures the true ellipse centre.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -86,9 +91,26 @@ class SceneSpec:
     params: TriMuleParams | None = None
 
 
+def texture_scale(layout: MarkerLayout, finest: float = 1e-4, halvings: int = 5) -> float:
+    """Metres per texel for the marker texture: at most ``finest``, with both plate dimensions a whole
+    number of texels divisible by ``2**halvings``.
+
+    Why: the GPU's mipmaps halve the texture; with an odd (NPOT) level, the texels of the next
+    level no longer sit at the centres of the texels they average, which shifts the printed circles
+    by up to half a coarse texel (~0.1 px here). Exact halvings down to the level that a 0.2-0.6 m
+    view samples keep every level centred.
+    """
+    um = [round(d * 1e6) for d in layout.plate_size]
+    unit = math.gcd(*um) * 1e-6  # largest length both sides are whole multiples of
+    n = 2**halvings
+    while unit / n > finest:
+        n *= 2
+    return unit / n
+
+
 @lru_cache(maxsize=4)
 def _marker_png(layout: MarkerLayout) -> bytes:
-    tex = marker_texture(layout)
+    tex = marker_texture(layout, texture_scale(layout))
     grey = MARKER_BLACK + tex.image.astype(np.float32) * ((MARKER_WHITE - MARKER_BLACK) / 255.0)
     ok, png = cv2.imencode(".png", np.round(grey).astype(np.uint8))
     if not ok:  # pragma: no cover - cv2 always encodes a uint8 image
@@ -199,7 +221,7 @@ def station_mjcf(spec: SceneSpec) -> tuple[str, dict[str, bytes]]:
   <visual>
     <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
     <map znear="{near}" zfar="{far}"/>
-    <quality shadowsize="0" offsamples="4"/>
+    <quality shadowsize="0" offsamples="0"/>
     <headlight ambient="0.40 0.40 0.40" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
   </visual>
   <asset>

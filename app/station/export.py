@@ -1,0 +1,221 @@
+"""`trimule render --scenario FILE --out DIR`: export views for external tools.
+
+Layout of ``DIR`` (written to a temporary sibling directory and renamed into place, so a failure
+leaves nothing half-written)::
+
+    scene.json            everything below, one file
+    view_000.png          RGB, 8-bit, the camera image after the sensor model
+    view_000_depth.npy    float32 (H, W) metric z-depth along the optical axis, METRES;
+                          pixels with no surface within `far` read exactly `far` (0.6)
+    view_000_depth.png    uint16 (H, W) the same depth in units of 0.1 mm (value * 1e-4 = metres,
+                          rounded; `far` reads 6000)
+    ...
+
+``scene.json``:
+
+* ``intrinsics``: ``K`` (3x3), ``dist`` (OpenCV k1, k2, p1, p2, k3), ``width``, ``height``,
+  ``fovy_deg``, ``near_m``, ``far_m``; pixel centres are integer coordinates (OpenCV).
+* ``marker``: the layout (`vision.marker.MarkerLayout`): ``centres_m`` (x_T, y_T), ``radii_m``,
+  ``plate_size_m``, ``cols``, ``rows``, ``pitch_m``, ``anchor``, ``corner_ids``; frame T: origin
+  at the centre, x right, y down, z into the plate.
+* ``views[i]``: ``rgb``, ``depth_npy``, ``depth_png`` (file names), ``T_B_E`` (controller, FK of
+  the commanded joints, nominal B), ``joints`` (m, rad), ``plan`` (distance m, tilt/azimuth deg)
+  and ``ground_truth``: ``T_W_C``, ``T_B_C`` (true camera in nominal B), ``T_C_T_primary``,
+  ``T_C_T_secondary`` (true marker poses in C).
+* ``ground_truth``: ``deviation`` (mm/deg and the 4x4 D), ``T_W_B_nominal``, ``T_W_B_true``,
+  ``T_E_C`` (X), ``T_W_T`` (the station's datum poses in W, primary and secondary).
+
+Poses are 4x4 row-major lists ``T_a_b`` (pose of b in a), metres. Views circle the primary datum
+(`planning.plan_views`) and are reached through the IK in the nominal base frame, as a controller
+would; the true images carry the hidden deviation D.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from app.station.errors import StationError
+from app.station.planning import plan_views
+from app.station.scenario import Scenario, load_scenario
+from app.station.station import Capture, GroundTruth, SimStation
+from robot.camera_mount import T_E_C_MOUNT
+from robot.job import T_W_P, T_P_datum
+from robot.track import DeviationBounds, T_W_B_nominal
+from vision.camera import DEPTH_RANGE
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+DEPTH_PNG_UNIT = 1e-4
+"""Metres per count of the 16-bit depth PNG (0.1 mm)."""
+
+
+def _m(T: np.ndarray) -> list[list[float]]:
+    return [[float(v) for v in row] for row in np.asarray(T)]
+
+
+def layout_dict(layout: MarkerLayout) -> dict[str, Any]:
+    """The marker layout as JSON-ready values (metres)."""
+    return {
+        "name": layout.name,
+        "centres_m": [[float(x), float(y)] for x, y in layout.centres],
+        "radii_m": [float(r) for r in layout.radii],
+        "plate_size_m": [float(v) for v in layout.plate_size],
+        "cols": layout.cols,
+        "rows": layout.rows,
+        "pitch_m": float(layout.pitch),
+        "anchor": layout.anchor,
+        "corner_ids": list(layout.corner_ids),
+    }
+
+
+def _view_record(i: int, cap: Capture, truth: GroundTruth, plan_info: dict[str, float]) -> dict[str, Any]:
+    j = cap.joints
+    return {
+        "index": i,
+        "rgb": f"view_{i:03d}.png",
+        "depth_npy": f"view_{i:03d}_depth.npy",
+        "depth_png": f"view_{i:03d}_depth.png",
+        "T_B_E": _m(cap.T_B_E),
+        "joints": {k: float(getattr(j, k)) for k in j.__dataclass_fields__},
+        "plan": plan_info,
+        "ground_truth": {
+            "T_W_C": _m(truth.T_W_C),
+            "T_B_C": _m(truth.T_B_C_true),
+            "T_C_T_primary": _m(truth.T_C_T(0)),
+            "T_C_T_secondary": _m(truth.T_C_T(1)),
+            "connect_residual_m": truth.connect_residual,
+        },
+    }
+
+
+def _write_view(folder: Path, i: int, cap: Capture) -> None:
+    if not cv2.imwrite(str(folder / f"view_{i:03d}.png"), cv2.cvtColor(cap.rgb, cv2.COLOR_RGB2BGR)):
+        raise StationError(f"cannot write view_{i:03d}.png in {folder}")
+    np.save(folder / f"view_{i:03d}_depth.npy", cap.depth.astype(np.float32))
+    counts = np.clip(np.rint(cap.depth.astype(np.float64) / DEPTH_PNG_UNIT), 0, 65535).astype(np.uint16)
+    if not cv2.imwrite(str(folder / f"view_{i:03d}_depth.png"), counts):
+        raise StationError(f"cannot write view_{i:03d}_depth.png in {folder}")
+
+
+def render_views(
+    scenario: Scenario,
+    out_dir: Path | str,
+    *,
+    progress: Callable[[str], None] | None = print,
+    overwrite: bool = False,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+) -> Path:
+    """Render a validated scenario's views into ``out_dir`` atomically (see the module docstring).
+
+    Raises:
+        StationError: ``out_dir`` exists and is not empty (without ``overwrite``), no reachable
+            views, or a write failed; nothing is left behind in any of these cases.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise StationError(f"--out {out}: exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise StationError(f"--out {out}: directory is not empty (pass overwrite to replace it)")
+    say = progress or (lambda _msg: None)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    k = scenario.station
+    D = scenario.deviation_for()
+    X = T_E_C_MOUNT
+    T_B_T = np.linalg.inv(T_W_B_nominal(k)) @ T_W_P @ T_P_datum(k, 0)  # nominal: what the controller knows
+    views = plan_views(
+        T_B_T,
+        scenario.views.count,
+        X,
+        seed=scenario.seed,
+        distance=scenario.views.distance_m,
+        max_tilt=math.radians(scenario.views.max_tilt_deg),
+        layout=layout,
+    )
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        records = []
+        with SimStation(k, deviations={k: D}, seed=scenario.seed, sensor=scenario.camera.sensor(scenario.seed)) as st:
+            for i, (spec, plan) in enumerate(views):
+                st.set_joints(plan.joints)
+                cap, truth = st.capture_with_truth()
+                _write_view(tmp, i, cap)
+                info = {
+                    "distance_m": spec.distance,
+                    "tilt_deg": math.degrees(spec.tilt),
+                    "azimuth_deg": math.degrees(spec.azimuth),
+                }
+                records.append(_view_record(i, cap, truth, info))
+                say(
+                    f"render {scenario.name}: view {i + 1}/{len(views)} "
+                    f"({spec.distance:.3f} m, tilt {info['tilt_deg']:.1f} deg)"
+                )
+            cam = st.camera
+            near, far = DEPTH_RANGE
+            manifest = {
+                "format": "trimule-render/1",
+                "scenario": scenario.as_dict(),
+                "station": k,
+                "intrinsics": {
+                    "K": _m(cam.K),
+                    "dist": list(cam.dist),
+                    "width": cam.width,
+                    "height": cam.height,
+                    "fovy_deg": cam.fovy_deg,
+                    "near_m": near,
+                    "far_m": far,
+                },
+                "depth": {
+                    "npy": "float32 metric z-depth along the optical axis, metres; far_m where nothing is hit",
+                    "png": f"uint16 z-depth in units of {DEPTH_PNG_UNIT} m (0.1 mm)",
+                },
+                "marker": layout_dict(layout),
+                "views": records,
+                "ground_truth": {
+                    "deviation": {**D.as_dict(), "matrix": _m(D.matrix)},
+                    "T_W_B_nominal": _m(T_W_B_nominal(k)),
+                    "T_W_B_true": _m(T_W_B_nominal(k) @ D.matrix),
+                    "T_E_C": _m(X),
+                    "T_W_T": {"primary": _m(T_W_P @ T_P_datum(k, 0)), "secondary": _m(T_W_P @ T_P_datum(k, 1))},
+                },
+            }
+        (tmp / "scene.json").write_text(json.dumps(manifest, indent=1))
+        os.chmod(tmp, 0o755)
+        if out.exists():
+            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            out.rename(trash / "old")
+            tmp.rename(out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    say(f"render {scenario.name}: wrote {len(views)} views to {out}")
+    return out
+
+
+def render_scenario(
+    scenario_path: Path | str,
+    out_dir: Path | str,
+    *,
+    progress: Callable[[str], None] | None = print,
+    overwrite: bool = False,
+    bounds: DeviationBounds | None = None,
+) -> Path:
+    """`trimule render`: load and validate the scenario, then `render_views` into ``out_dir``.
+
+    Raises:
+        ScenarioError: a bad scenario file (names the key); nothing is rendered or written.
+        StationError: see `render_views`.
+    """
+    scenario = load_scenario(scenario_path, bounds=bounds)
+    return render_views(scenario, out_dir, progress=progress, overwrite=overwrite)
