@@ -53,6 +53,20 @@ _TARGET_REACHED_RAD = 1e-7
 _SINGULARITY_RECHECK = 0.005
 
 
+_SPIN_S = 0.0008
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleep to ``deadline`` (perf_counter s): ``time.sleep`` for all but the last 0.8 ms, then
+    yield in a loop. Plain sleep overshoots by up to a few ms on a loaded VM; the short yield-spin
+    keeps tick starts within a fraction of a millisecond while letting other threads run."""
+    remaining = deadline - time.perf_counter()
+    if remaining > _SPIN_S:
+        time.sleep(remaining - _SPIN_S)
+    while time.perf_counter() < deadline:
+        time.sleep(0)
+
+
 class ManualClock:
     """A clock for tests and replay: time moves only when told (s)."""
 
@@ -127,7 +141,8 @@ class TeleopLoop:
         self._subscribers: list[Callable[[TeleopState], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.tick_starts: deque[float] = deque(maxlen=100_000)  # perf_counter, threaded mode
+        # (scheduled, actual) perf_counter start of each threaded tick, for jitter figures
+        self.tick_times: deque[tuple[float, float]] = deque(maxlen=100_000)
         if recorder is not None:
             recorder.header(
                 rate_hz=self.config.rate_hz,
@@ -333,16 +348,13 @@ class TeleopLoop:
         next_t = time.perf_counter()
         last = self.clock()
         while not self._stop.is_set():
-            start = time.perf_counter()
-            self.tick_starts.append(start)
+            self.tick_times.append((next_t, time.perf_counter()))
             now = self.clock()
             self.step(now - last)
             last = now
             next_t += period
-            delay = next_t - time.perf_counter()
-            if delay > 0.0:
-                time.sleep(delay)
-            elif delay < -period:
+            _sleep_until(next_t)
+            if time.perf_counter() - next_t > period:
                 next_t = time.perf_counter()  # fell behind: skip, never burst to catch up
 
     # ------------------------------------------------------------------ the tick
@@ -492,7 +504,7 @@ class TeleopLoop:
         except UnreachableError:
             return
         j0 = self._joints
-        dc_max = self.robot.params.joint_speed.C * dt
+        dc_max = self.robot.params.joint_speed.C * dt * (1.0 - 1e-9)  # just inside the check
         c_new = j0.C + max(-dc_max, min(dc_max, goal.C - j0.C))
         sA, cA = math.sin(j0.A), math.cos(j0.A)
         if abs(sA) < 1e-9:
@@ -529,7 +541,7 @@ class TeleopLoop:
             ("A", j.A, j0.A, speed.A),
             ("C", j.C, j0.C, speed.C),
         ):
-            if abs(now_v - prev_v) > limit * dt:
+            if abs(now_v - prev_v) > limit * dt * (1.0 + 1e-9):
                 return None, f"joint_speed.{name}"
         why = self._singularity_ok(j)
         if why:
