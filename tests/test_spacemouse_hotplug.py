@@ -37,10 +37,8 @@ def test_starts_without_a_device_and_notices_one_within_two_seconds():
     sm = SpaceMouse(backend)
     assert [s.status.state for _, s in _run(sm, 0.0, 1.0)][-1] == "absent"
     device.replug()
-    for t, s in _run(sm, 1.0, 3.0):
-        if s.status.state == "connected":
-            break
-    assert s.status.state == "connected" and t - 1.0 <= 2.0
+    noticed = next(t for t, s in _run(sm, 1.0, 3.0) if s.status.state == "connected")
+    assert noticed - 1.0 <= 2.0
     assert backend.enumerations <= 1.0 / sm.config.scan_interval_s + 4  # polls, not a busy scan
 
 
