@@ -50,6 +50,7 @@ STEPS = ("station", "guide", "calibration", "align", "capture", "estimate", "com
 STEP_TITLES = {
     "station": "Move to station",
     "guide": "Guide the camera to the marker",
+    "table_v": "Table V study",
     "calibration": "Calibrate hand-eye / load calibration",
     "align": "Auto-align (optional)",
     "capture": "Capture marker",
@@ -58,8 +59,14 @@ STEP_TITLES = {
     "preview": "Preview",
 }
 
-ALIGN_AZIMUTHS = (math.pi / 2, -math.pi / 2, 0.0, math.pi)
-"""View-tilt directions auto-align tries, in the marker's x-y plane (`app.station.planning.view_direction`)."""
+
+def _align_azimuths() -> tuple[float, ...]:
+    """View-tilt directions tried for the primary datum, in order (`app.experiments.DATUM_AZIMUTHS`):
+    each keeps the camera on the side away from the plate's holes and secondary datum."""
+    from app.experiments import DATUM_AZIMUTHS
+
+    return tuple(DATUM_AZIMUTHS[0])
+
 
 ALIGN_TOLERANCE = (0.001, math.radians(0.3))
 """Auto-align is done when the re-planned camera pose is within 1 mm and 0.3° of the current one."""
@@ -168,6 +175,7 @@ class Session:
         self._live_detected = False
         self._reset_measurement()
         self._table_v: dict[str, Any] | None = None
+        self._calibration_file = Path(calibration_path) if calibration_path is not None else DEFAULT_CALIBRATION
         if calibration_path is not None and Path(calibration_path).is_file():
             try:
                 self.load_calibration(calibration_path)
@@ -549,10 +557,10 @@ class Session:
                 self._last_message = message
                 return message
             except StepError as exc:
-                self._last_message = f"⚠ {exc}"
+                self._last_message = f"Error: {exc}"
                 raise
             except Exception as exc:  # reported to the operator, never swallowed silently
-                self._last_message = f"⚠ {name} failed: {exc}"
+                self._last_message = f"Error: {name} failed: {exc}"
                 raise
             finally:
                 with self._lock:
@@ -588,6 +596,43 @@ class Session:
             return future.result()
         return "Auto-align started: the robot moves to the measuring pose (E-STOP aborts)."
 
+    def guide_from_model(self, *, wait: bool = True) -> str:
+        """Coarse guidance without an operator (headless): aim the camera at the datum where the
+        NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and tilt,
+        through the teleop loop (speed caps, deadman). Auto-align then refines from the image.
+
+        Preconditions: calibration (to aim the camera, not the tool), e-stop clear, deadman held.
+        """
+        from app.station.planning import plan_look_at
+        from app.workflow import MEASURING_DISTANCE, T_B_T_nominal
+        from robot.errors import UnreachableError
+
+        X = self._require_calibration("guide")
+        self._require_motion("guide")
+        from app.workflow import MEASURING_TILT
+
+        plan, error = None, None
+        for az in _align_azimuths():
+            try:
+                plan = plan_look_at(
+                    T_B_T_nominal(self._station_index),
+                    MEASURING_DISTANCE,
+                    MEASURING_TILT,
+                    az,
+                    X,
+                    C_previous=self.teleop.state().joints.C,
+                )
+                break
+            except UnreachableError as exc:
+                error = exc
+        if plan is None:
+            raise StepError("guide", "reachable_pose", f"Guide: the nominal datum view is out of reach ({error}).")
+        self.teleop.set_gizmo_pose(plan.T_B_E)
+        if wait:
+            self.wait_until_still(timeout=30.0)
+        self._record("guide", "ok", "aimed at the nominal datum")
+        return "Camera aimed at the datum from the nominal model."
+
     def _measure_live(self, X: np.ndarray, step: str):
         from app.workflow import measure_datum
         from vision.exceptions import RefusedView
@@ -612,7 +657,7 @@ class Session:
         plan = None
         for iteration in range(1, 6):
             C_prev = self.teleop.state().joints.C
-            candidates = (azimuth,) if azimuth is not None else ALIGN_AZIMUTHS
+            candidates = (azimuth,) if azimuth is not None else _align_azimuths()
             plan = None
             for az in candidates:
                 try:
@@ -757,71 +802,85 @@ class Session:
     # ------------------------------------------------------------------ calibration
 
     def calibrate(self, *, wait: bool = False) -> str:
-        """Automatic hand-eye calibration in the simulated station (robot program, then AX = XB).
+        """Automatic hand-eye calibration in the simulated station (`app.calibration`), AX = XB.
 
-        The routine poses the robot through its planned views (an automatic-mode robot program,
-        not teleop), solves X with OpenCV's five methods, and returns the robot to where it was.
+        The routine is a robot program in its own simulated station with the same scene (poses
+        planned with rotations about two axes, five OpenCV methods, degeneracy refused); the
+        operator's robot does not move. The result replaces X and invalidates later steps.
         """
         self._require_estop_clear("calibration")
-        api = _handeye_api()
+        try:
+            from app.calibration import calibrate_in_station
+        except ImportError:
+            raise StepError(
+                "calibration",
+                "calibration_routine",
+                "Calibrate hand-eye is not available yet in this build: "
+                "use Load calibration (a file from `trimule calibrate`).",
+            ) from None
 
         def run() -> str:
-            joints = self.teleop.state().joints
-            k = self._station_index
-            try:
-                result = self._station.call(lambda s: api.calibrate_in_station(s, station=k))
-            finally:
-                self._station.call(lambda s: s.set_joints(joints))
+            result = calibrate_in_station(seed=self.scenario.seed)
             with self._lock:
                 self._calibration, self._calibration_source = result, "calibrated in this session"
                 self._estimate = self._compensation = self._preview = None
-            self._record("calibration", "ok", api.summary(result))
-            return "Hand-eye calibrated: " + api.summary(result)
+            self._record("calibration", "ok", result.summary())
+            return "Hand-eye calibrated: " + result.summary()
 
         future = self._run_long("Calibrate hand-eye", run)
-        return future.result() if wait else "Hand-eye calibration started (about 10-15 views)."
+        return future.result() if wait else "Hand-eye calibration started (10-15 views in the simulated station)."
 
     def load_calibration(self, path: Path | str | None = None) -> str:
         """Load X from a calibration file (default `DEFAULT_CALIBRATION`, written by `trimule calibrate`)."""
+        from vision.exceptions import CalibrationFileError
+        from vision.handeye import load_calibration
+
         self._require_idle("calibration")
-        p = Path(path) if path is not None else DEFAULT_CALIBRATION
+        p = Path(path) if path is not None else self._calibration_file
         if not p.is_file():
             raise StepError(
                 "calibration",
                 "calibration_file",
                 f"No calibration file at {p}: run `trimule calibrate --out {p}` or click Calibrate hand-eye.",
             )
-        api = _handeye_api()
         try:
-            result = api.load(p)
-        except Exception as exc:
+            result = load_calibration(p)
+        except CalibrationFileError as exc:
             raise StepError("calibration", "calibration_file", f"Calibration file {p} refused: {exc}") from None
         with self._lock:
             self._calibration, self._calibration_source = result, f"loaded from {p}"
             self._estimate = self._compensation = self._preview = None
         self._record("calibration", "loaded", str(p))
         self._changed()
-        return f"Calibration loaded from {p}."
+        return f"Calibration loaded from {p} ({result.method}, {len(result.T_B_E)} samples)."
 
     # ------------------------------------------------------------------ Table V study
 
     def run_table_v(self, views: int = 10, *, wait: bool = False) -> str:
-        """The paper's Table V study (pose estimation from ``views`` perspectives) at this station."""
+        """The paper's Table V study (`app.experiments.run_table_v`) for the current station and
+        deviation, from ``views`` perspectives, in its own simulated station; results beside the paper's."""
+        from app.experiments import run_table_v
+        from app.station import Scenario, ViewOptions
+
         X = self._require_calibration("table_v")
-        self._require_estop_clear("table_v")
-        api = _table_v_api()
+        if not 1 <= int(views) <= 50:
+            raise StepError("table_v", "valid_views", f"Table V views must be 1..50, got {views}")
+        sc = self.scenario
+        study = Scenario(
+            name=f"table-v-S{self._station_index}",
+            station=self._station_index,
+            seed=sc.seed,
+            deviation=self._deviation,
+            camera=sc.camera,
+            views=ViewOptions(count=int(views), distance_m=sc.views.distance_m, max_tilt_deg=sc.views.max_tilt_deg),
+        )
 
         def run() -> str:
-            joints = self.teleop.state().joints
-            k = self._station_index
-            try:
-                result = self._station.call(lambda s: api(s, X, station=k, views=int(views)))
-            finally:
-                self._station.call(lambda s: s.set_joints(joints))
+            result = run_table_v(study, X, sc.seed).as_dict()
             with self._lock:
                 self._table_v = result
-            self._record("table_v", "ok", json.dumps(result))
-            return f"Table V study done over {result.get('views', views)} views."
+            self._record("table_v", "ok", json.dumps(result["mean_error_mm"]))
+            return f"Table V study done over {result['views']} views (see the Scenario tab)."
 
         future = self._run_long("Table V study", run)
         return future.result() if wait else f"Table V study started ({views} views)."
@@ -909,9 +968,9 @@ class Session:
             f"**Station S{st.station}** · deviation: {st.scenario} (hidden) · calibration: {st.calibration or '—'}"
         ]
         for key in STEPS:
-            lines.append(f"{'✅' if st.steps[key] else '⬜'} {STEP_TITLES[key]}")
+            lines.append(f"{'[x]' if st.steps[key] else '[ ]'} {STEP_TITLES[key]}")
         if st.busy:
-            lines.append(f"⏳ *{st.busy} running…*")
+            lines.append(f"*{st.busy} running…*")
         elif self._last_message:
             lines.append(self._last_message)
         return "  \n".join(lines)
@@ -996,14 +1055,6 @@ def _open_spacemouse():
         return SpaceMouse()
     except Exception:
         return None
-
-
-def _handeye_api():
-    raise StepError("calibration", "handeye_module", "Hand-eye calibration is not available yet in this build.")
-
-
-def _table_v_api():
-    raise StepError("table_v", "table_v_module", "The Table V study is not available yet in this build.")
 
 
 def _deviation_text(D: Deviation) -> str:

@@ -263,7 +263,7 @@ class ClientPanel:
 
     def show_message(self, text: str, *, error: bool = False) -> None:
         if self._built:
-            self._message_md.content = f"**⚠ {text}**" if error else text
+            self._message_md.content = f"**Error:** {text}" if error else text
 
     def show_live(self, live) -> None:
         self._image.image = live.image

@@ -86,6 +86,9 @@ class AppServer:
     # ------------------------------------------------------------------ clients
 
     def _client_connected(self, client: viser.ClientHandle) -> None:
+        x = self.session.robot_drawing().T_W_B[0, 3]
+        client.camera.position = (x - 2.2, -2.6, 2.9)
+        client.camera.look_at = (x, 1.0, 1.2)
         panel = ClientPanel(self, client)
         with self._panels_lock:
             self._panels[client.client_id] = panel

@@ -1,0 +1,66 @@
+"""`trimule serve --headless`: the browser workflow scripted, no browser (same `app.session.Session`).
+
+guide (from the nominal model) → calibrate or load X → auto-align → capture → estimate → compensate
+→ preview, printing each step's message and the per-hole error table; the scripted operator holds
+the deadman throughout, so every motion still goes through the teleop loop's limits.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from app.session import DEFAULT_CALIBRATION, Session, StepError
+
+
+def run_workflow(session: Session, *, calibrate: bool | None = None, out=sys.stdout) -> dict:
+    """Drive one session through the whole workflow; returns `Session.results`.
+
+    Args:
+        session: a fresh session (its scenario decides station and deviation).
+        calibrate: True runs the hand-eye routine; False requires a loaded calibration; None
+            (default) calibrates only if nothing was loaded at start.
+        out: where the step messages go.
+
+    Raises:
+        StepError: a step refused (the message names the missing precondition).
+    """
+
+    def say(text: str) -> None:
+        print(text, file=out, flush=True)
+
+    status = session.status()
+    say(f"station S{status.station}, deviation {status.scenario} (hidden); calibration: {status.calibration or 'none'}")
+    if calibrate or (calibrate is None and status.calibration is None):
+        say(session.calibrate(wait=True))
+    session.set_deadman(True)
+    try:
+        say(session.guide_from_model())
+        say(session.auto_align(wait=True))
+        say(session.capture())
+        say(session.estimate())
+        say(session.compensate())
+    finally:
+        session.set_deadman(False)
+    say(session.estimate_md().replace("  \n", "\n"))
+    say(session.results_md())
+    return session.results()
+
+
+def run_headless(scenario: str | None = None, *, json_path: str | None = None) -> int:
+    """Entry point for ``trimule serve --headless [--scenario FILE]``: 0 on success, 2 on a refused step."""
+    with Session(scenario=Path(scenario) if scenario else None, calibration_path=DEFAULT_CALIBRATION) as session:
+        try:
+            results = run_workflow(session)
+        except StepError as exc:
+            print(f"trimule serve --headless: step refused: {exc}", file=sys.stderr)
+            return 2
+        if json_path:
+            from app.files import write_text_atomic
+
+            write_text_atomic(json_path, session.results_json() + "\n")
+            print(f"wrote {json_path}")
+        worst = max(max(h["after_mm"]) for h in results["holes"])
+        print(json.dumps({"worst_after_mm": worst, "orientation_after_deg": results["orientation_after_deg"]}))
+    return 0
