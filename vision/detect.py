@@ -52,9 +52,10 @@ class DetectorConfig:
             loses its sub-pixel accuracy and the view is ``too_small``.
         border_margin_px: circles whose grown ROI comes closer than this to the image border
             are treated as cut off (``partial``).
-        max_edge_deviation_px: max radial deviation of a circle's contour from its fitted
-            ellipse, on top of the pixel quantisation; beyond it the circle is misshapen
-            (``occluded``).
+        max_edge_deviation_px: max radial deviation of a circle's pixel contour from its fitted
+            ellipse. Intact circles show 0.5–0.85 px (the contour runs on pixel centres;
+            measured 0.25–0.55 m, 0–60° tilt, noise 0–3); a circle with a bite taken out of
+            it shows > 1.5 px. Beyond the limit the circle is misshapen (``occluded``).
         max_blur_sigma_px: median edge spread (Gaussian-sigma equivalent) beyond which the view
             is ``blurred``.
         min_axis_ratio: smallest accepted minor/major axis ratio of the imaged circles, a
@@ -70,7 +71,7 @@ class DetectorConfig:
 
     min_semi_minor_px: float = 2.5
     border_margin_px: float = 1.0
-    max_edge_deviation_px: float = 1.0
+    max_edge_deviation_px: float = 1.2
     max_blur_sigma_px: float = 1.5
     min_axis_ratio: float = 0.34
     max_homography_rms_px: float = 1.5
@@ -159,7 +160,7 @@ def _ellipse_deviations(pts: np.ndarray, owner: np.ndarray, ell: np.ndarray) -> 
     ``pts`` (P, 2) are all contour points, ``owner`` (P,) the ellipse each belongs to, ``ell``
     (E, 5) the ellipses (u, v, a, b, angle). The radial distance is the normalised radius error
     scaled by the local radius (exact on a circle). The contour runs along the centres of the
-    boundary pixels, so a perfect circle already shows ~0.5–0.7 px; the caller subtracts that.
+    boundary pixels, so a perfect circle already shows ~0.5–0.85 px.
     """
     e = ell[owner]
     d = pts - e[:, :2]
@@ -201,7 +202,7 @@ def _candidates(grey: np.ndarray) -> list[_Candidate]:
     ell = np.array(ells)
     pts = np.concatenate([c.reshape(-1, 2) for c in kept]).astype(float)
     owner = np.repeat(np.arange(len(kept)), [len(c) for c in kept])
-    dev = np.maximum(_ellipse_deviations(pts, owner, ell) - 0.75, 0.0)
+    dev = _ellipse_deviations(pts, owner, ell)
     return [
         _Candidate(e[:2].copy(), (float(e[2]), float(e[3])), float(e[4]), ar, float(dv), cv2.boundingRect(c))
         for e, ar, dv, c in zip(ell, areas, dev, kept, strict=True)

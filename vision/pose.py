@@ -373,6 +373,9 @@ class PoseLimits:
         max_residual_px: per-circle residual limit (a displaced centre = occlusion/defect).
         min_ambiguity_ratio: second planar solution must be at least this much worse ...
         ambiguity_rotation_rad: ... unless both solutions are closer than this (square-on).
+        max_std_rotation_rad / max_std_translation_m: 1-sigma limits from the covariance;
+            a weakly determined pose (far, square-on, noisy centres) is ``ambiguous`` even
+            when IPPE's two solutions have merged.
     """
 
     max_tilt_rad: float = math.radians(65.0)
@@ -380,6 +383,8 @@ class PoseLimits:
     max_residual_px: float = 0.6
     min_ambiguity_ratio: float = 3.0
     ambiguity_rotation_rad: float = math.radians(0.5)
+    max_std_rotation_rad: float = math.radians(0.05)
+    max_std_translation_m: float = 0.1e-3
 
 
 def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
@@ -391,9 +396,18 @@ def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
             f"view is {math.degrees(est.tilt_rad):.1f}° off the plate normal "
             f"(limit {math.degrees(lim.max_tilt_rad):.0f}°)",
         )
-    worst = float(np.max(np.linalg.norm(est.residuals_px, axis=1)))
+    dist = np.linalg.norm(est.residuals_px, axis=1)
+    worst = float(dist.max())
+    k = int(np.argmax(dist))
+    if worst > lim.max_residual_px:
+        others = np.sqrt(np.mean(np.delete(dist, k) ** 2))
+        if others <= lim.max_rms_px:  # one displaced circle among good ones: partly covered
+            raise RefusedView(
+                "occluded",
+                f"circle {k} is {worst:.2f} px off the fit of the others (limit "
+                f"{lim.max_residual_px} px): partly covered or damaged?",
+            )
     if est.rms_px > lim.max_rms_px or worst > lim.max_residual_px:
-        k = int(np.argmax(np.linalg.norm(est.residuals_px, axis=1)))
         raise RefusedView(
             "bad_fit",
             f"reprojection rms {est.rms_px:.3f} px, circle {k} off by {worst:.3f} px "
@@ -406,6 +420,15 @@ def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
                 "ambiguous",
                 f"the two planar solutions fit {est.ambiguity_ratio:.2f}x apart and differ by "
                 f"{math.degrees(d):.1f}°; tilt the camera 20–40° to the plate",
+            )
+    if est.covariance is not None:
+        sr, st = float(est.std_rotation_rad.max()), float(est.std_translation_m.max())
+        if sr > lim.max_std_rotation_rad or st > lim.max_std_translation_m:
+            raise RefusedView(
+                "ambiguous",
+                f"pose uncertainty {math.degrees(sr):.3f}° / {st * 1e3:.3f} mm (1 sigma) exceeds "
+                f"{math.degrees(lim.max_std_rotation_rad):.3f}° / "
+                f"{lim.max_std_translation_m * 1e3:.3f} mm; move closer or tilt 20–40°",
             )
 
 
