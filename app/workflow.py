@@ -1,0 +1,255 @@
+"""The measurement pipeline as plain steps: view → measure datum → best fit M → compensated path → score.
+
+Shared by the headless mode, the browser session and `trimule experiments`. The split that matters:
+
+* `measure_datum`, `fit_compensation`, `compensated_trajectory` see only what a real controller
+  has: the `Capture` (image, depth, controller ``T_B_E``, intrinsics), the calibrated X and the
+  nominal models of `robot.track` / `robot.job` / `vision.marker`.
+* `score_case` and `score_marker` are the only functions that take `GroundTruth`.
+
+Frames: B is the controller's base frame. The robot measures and moves in the base it actually
+stands on (the true B' of the simulator), but the controller *believes* it is at the nominal
+``T_W_B``; the nominal drilling path is planned there. M (paper eq. 8) maps the theoretical datum
+(nominal model) onto the measured one, both in B: ``T_B_T_measured ≈ M @ T_B_T_nominal``, and the
+compensated path is ``M @ T_B_T_nominal @ ξ_k``. Metres and radians inside, mm/deg in reports.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.station import Capture, GroundTruth
+from robot.job import T_W_P, T_P_datum, drilling_trajectory
+from robot.kinematics import JointState, TriMule
+from robot.track import T_W_B_nominal
+from vision.compensation import BestFit, fit_datums
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+from vision.pose import Measurement, marker_in_base, measure_marker
+
+MEASURING_DISTANCE = 0.30
+"""Camera centre to marker origin for a measurement, m (paper camera: near 0.2, far 0.6)."""
+
+MEASURING_TILT = math.radians(30.0)
+"""Tilt of the line of sight from the plate normal for a measurement: 20–40° removes the planar
+pose ambiguity and cuts the depth-direction error several-fold (notes, peers-and-accuracy §4)."""
+
+
+def T_B_T_nominal(station: int, datum: int = 0) -> np.ndarray:
+    """Theoretical datum pose in B from the nominal models: ``inv(T_W_B) @ T_W_P @ T_P_T`` (4x4)."""
+    return np.linalg.inv(T_W_B_nominal(station)) @ T_W_P @ T_P_datum(station, datum)
+
+
+@dataclass(frozen=True)
+class DatumMeasurement:
+    """One datum measured from one view.
+
+    Attributes:
+        station, datum: which marker (``robot.job.T_P_datum`` indices).
+        T_B_T: measured marker pose in B (paper eq. 6: ``T_B_E @ X @ T_C_T``), m.
+        measurement: the detection (with quality report and overlay inputs) and the pose estimate.
+        T_B_E: the controller pose of the view.
+    """
+
+    station: int
+    datum: int
+    T_B_T: np.ndarray
+    measurement: Measurement
+    T_B_E: np.ndarray
+
+    @property
+    def covariance_B(self) -> np.ndarray | None:
+        """6x6 covariance of (δθ, δt) of the marker pose rotated into B (rad, m), if known."""
+        cov_C = self.measurement.pose.covariance
+        if cov_C is None:
+            return None
+        R_B_C = (self.T_B_T @ np.linalg.inv(self.measurement.pose.T_C_T))[:3, :3]
+        J = np.zeros((6, 6))
+        J[:3, :3] = J[3:, 3:] = R_B_C
+        return J @ cov_C @ J.T
+
+
+def measure_datum(
+    capture: Capture,
+    X: np.ndarray,
+    *,
+    station: int,
+    datum: int = 0,
+    method: str = "pnp",
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+) -> DatumMeasurement:
+    """Detect the marker in a capture and estimate its pose in B.
+
+    Raises:
+        vision.exceptions.RefusedView: partial, occluded, blurred, oblique or ambiguous view; the
+            reason is in the message. No pose is returned for such a view.
+    """
+    m = measure_marker(capture.rgb, capture.camera, depth=capture.depth, method=method, layout=layout)  # type: ignore[arg-type]
+    return DatumMeasurement(
+        station=station,
+        datum=datum,
+        T_B_T=marker_in_base(capture.T_B_E, X, m.pose.T_C_T),
+        measurement=m,
+        T_B_E=np.asarray(capture.T_B_E),
+    )
+
+
+def fit_compensation(measurements: Sequence[DatumMeasurement], layout: MarkerLayout = DEFAULT_LAYOUT) -> BestFit:
+    """Paper §4.3: M from the theoretical and measured positions of the marker's circle centres.
+
+    Every circle of every measured datum enters one least-squares best fit (SVD), so several datums
+    give one M; the per-point residuals, RMS and max come with it.
+    """
+    points_T = np.column_stack([layout.points_3d, np.ones(layout.count)])
+    pairs = []
+    for m in measurements:
+        theory = (T_B_T_nominal(m.station, m.datum) @ points_T.T).T[:, :3]
+        measured = (m.T_B_T @ points_T.T).T[:, :3]
+        pairs.append((theory, measured))
+    return fit_datums(pairs)
+
+
+def theoretical_trajectory(station: int) -> tuple[list[str], np.ndarray]:
+    """The nominal drilling path in B: labels ("h1 approach", ...) and (K, 4, 4) ``T_B_E`` poses."""
+    T_B_T = T_B_T_nominal(station)
+    waypoints = drilling_trajectory(station)
+    return [f"h{w.hole} {w.kind}" for w in waypoints], np.array([T_B_T @ w.T_T_E for w in waypoints])
+
+
+def compensated_trajectory(station: int, M: np.ndarray) -> np.ndarray:
+    """Paper eq. 8, ξ_ℜk = M · ξ_ℜ'k: the nominal path moved by M, (K, 4, 4) ``T_B_E`` poses."""
+    return np.asarray(M) @ theoretical_trajectory(station)[1]
+
+
+def joints_along(path_B: np.ndarray, robot: TriMule | None = None) -> list[JointState]:
+    """IK of every pose of a path (tip + axis), wrist kept continuous; raises UnreachableError."""
+    robot = robot or TriMule()
+    joints, C = [], None
+    for T in path_B:
+        j = robot.inverse(T[:3, 3], T[:3, 2], C_previous=C)
+        joints.append(j)
+        C = j.C
+    return joints
+
+
+# ---------------------------------------------------------------------- scoring (ground truth)
+
+
+@dataclass(frozen=True)
+class HoleError:
+    """Error of one drilled hole: absolute per-axis position error in B (mm), before/after M."""
+
+    hole: int
+    before_mm: tuple[float, float, float]
+    after_mm: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class CaseScore:
+    """Per-hole errors and the orientation error (drilling axis vs plate normal), degrees."""
+
+    holes: tuple[HoleError, ...]
+    orientation_before_deg: float
+    orientation_after_deg: float
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "holes": [{"id": h.hole, "before_mm": list(h.before_mm), "after_mm": list(h.after_mm)} for h in self.holes],
+            "orientation_before_deg": self.orientation_before_deg,
+            "orientation_after_deg": self.orientation_after_deg,
+        }
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+
+
+def executed_in_world(path_B: np.ndarray, truth: GroundTruth) -> np.ndarray:
+    """Where the robot really puts the tool for a commanded path: ``T_W_B' @ T_B_E`` (K, 4, 4)."""
+    return np.asarray(truth.T_W_B_true) @ np.asarray(path_B)
+
+
+def score_case(station: int, M: np.ndarray, truth: GroundTruth) -> CaseScore:
+    """Paper eq. 9 / Fig. 11 against the simulator's truth, for the drill poses of each hole.
+
+    Position error: executed minus intended hole point, in B's axes, absolute, per axis. Orientation:
+    the angle between the plate normal and the executed drilling axis (worst hole).
+    """
+    labels, theory_B = theoretical_trajectory(station)
+    drill = [i for i, label in enumerate(labels) if label.endswith("drill")]
+    intended_W = np.array([T_W_P @ T_P_datum(station) @ w.T_T_E for w in drilling_trajectory(station)])[drill]
+    R_B_W = np.asarray(truth.T_W_B_nominal)[:3, :3].T
+    normal_W = T_W_P[:3, 2]
+    errors, orientation = [], []
+    for path in (theory_B[drill], compensated_trajectory(station, M)[drill]):
+        executed = executed_in_world(path, truth)
+        errors.append(np.abs((executed[:, :3, 3] - intended_W[:, :3, 3]) @ R_B_W.T) * 1e3)
+        orientation.append(max(math.degrees(_angle(T[:3, 2], normal_W)) for T in executed))
+    holes = tuple(
+        HoleError(i + 1, tuple(map(float, b)), tuple(map(float, a)))  # type: ignore[arg-type]
+        for i, (b, a) in enumerate(zip(errors[0], errors[1], strict=True))
+    )
+    return CaseScore(holes, orientation[0], orientation[1])
+
+
+TABLE_V_POINTS = (0, 4, 15, 19)
+"""Circle ids of the four marker points of Table V: the grid corners (anchor first)."""
+
+
+@dataclass(frozen=True)
+class MarkerScore:
+    """Table V row: mean absolute error at four marker points per axis of B (mm), normal error (deg)."""
+
+    mean_error_mm: tuple[float, float, float]
+    orientation_error_deg: float
+
+
+def score_marker(m: DatumMeasurement, truth: GroundTruth, layout: MarkerLayout = DEFAULT_LAYOUT) -> MarkerScore:
+    """Estimated vs true marker pose in the base the robot stands on (``inv(T_W_B') @ T_W_T``)."""
+    T_B_T_true = np.linalg.inv(truth.T_W_B_true) @ truth.T_W_T[(m.station, m.datum)]
+    pts = np.column_stack([layout.points_3d[list(TABLE_V_POINTS)], np.ones(len(TABLE_V_POINTS))])
+    err = np.abs((m.T_B_T @ pts.T - T_B_T_true @ pts.T)[:3]).mean(axis=1) * 1e3
+    return MarkerScore(tuple(map(float, err)), math.degrees(_angle(m.T_B_T[:3, 2], T_B_T_true[:3, 2])))  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------- bench
+
+
+def bench_vision(quick: bool) -> dict[str, float]:
+    """``detect_pose_ms`` (one 512² frame, detection + PnP), beside the stock OpenCV baseline, and
+    ``capture_to_compensation_ms`` (rendered frame → compensated trajectory)."""
+    from app.station import SimStation
+    from app.station.planning import plan_look_at
+    from robot.camera_mount import T_E_C_MOUNT  # bench only: a known X to frame the view
+    from vision.pose import stock_baseline
+
+    with SimStation(0, seed=1) as station:
+        plan = plan_look_at(T_B_T_nominal(0), MEASURING_DISTANCE, MEASURING_TILT, 0.5, T_E_C_MOUNT)
+        station.set_joints(plan.joints)
+        capture = station.capture()
+    X = np.asarray(T_E_C_MOUNT)
+    reps = 20 if quick else 100
+
+    def timed(fn) -> float:
+        runs = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            runs.append((time.perf_counter() - t0) / reps * 1e3)
+        return statistics.median(runs)
+
+    def to_path() -> np.ndarray:
+        fit = fit_compensation([measure_datum(capture, X, station=0)])
+        return compensated_trajectory(0, fit.M)
+
+    return {
+        "detect_pose_ms": round(timed(lambda: measure_marker(capture.rgb, capture.camera)), 3),
+        "detect_pose_stock_opencv_ms": round(timed(lambda: stock_baseline(capture.rgb, capture.camera)), 3),
+        "capture_to_compensation_ms": round(timed(to_path), 3),
+    }
