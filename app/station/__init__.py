@@ -6,13 +6,26 @@ Public API (see each module's docstring for frames and units):
   ``capture()`` -> `Capture` (measurement side), ``truth()`` -> `GroundTruth` (scoring side).
 * `StationThread` - a station owned by a dedicated render thread, for multi-threaded callers.
 * `load_scenario` / `parse_scenario` -> `Scenario`; errors are `ScenarioError` (a `StationError`).
+* `plan_camera_pose`, `plan_look_at`, `plan_views` (module `planning`) - camera poses through the IK.
+* `render_scenario(path, out_dir)` - the `trimule render` export; `bench_render(quick)` - fps.
 """
 
+from app.station.bench import bench_render
 from app.station.errors import ScenarioError, StationError
+from app.station.export import render_scenario, render_views
+from app.station.planning import CameraPlan, ViewSpec, plan_camera_pose, plan_look_at, plan_views
 from app.station.scenario import CameraOptions, Scenario, ViewOptions, load_scenario, parse_scenario
 from app.station.station import Capture, GroundTruth, SimStation, StationThread, marker_poses_W
 
 __all__ = [
+    "CameraPlan",
+    "ViewSpec",
+    "bench_render",
+    "plan_camera_pose",
+    "plan_look_at",
+    "plan_views",
+    "render_scenario",
+    "render_views",
     "CameraOptions",
     "Capture",
     "GroundTruth",
