@@ -427,8 +427,18 @@ class Session:
         if self._busy is not None:
             raise StepError(step, "idle", f"{self._busy} is running; wait for it or press E-STOP.")
 
-    def _require_estop_clear(self, step: str) -> None:
+    _estop_pending = False
+    """Set by `estop` until the teleop loop's next snapshot shows the latch (at most one tick)."""
+
+    def estop_latched(self) -> bool:
+        """True while the e-stop is latched (from the UI, or a SpaceMouse e-stop button)."""
         if self.teleop.state().estopped:
+            self._estop_pending = False
+            return True
+        return self._estop_pending
+
+    def _require_estop_clear(self, step: str) -> None:
+        if self.estop_latched():
             raise StepError(step, "estop_clear", "The e-stop is latched: click Reset e-stop first.")
 
     def _require_motion(self, step: str) -> None:
@@ -468,15 +478,17 @@ class Session:
     def estop(self) -> None:
         """Latch the e-stop (any client): motion stops, a running auto-align is aborted."""
         self._abort.set()
+        self._estop_pending = True
         self.teleop.estop("operator (UI)")
         self._record("estop", "latched", "")
         self._changed()
 
     def reset_estop(self) -> str:
         """Clear a latched e-stop; motion then needs the deadman pressed afresh."""
-        if not self.teleop.state().estopped:
+        if not self.estop_latched():
             raise StepError("reset", "estop_latched", "The e-stop is not latched.")
         self.teleop.reset()
+        self._estop_pending = False
         self.set_deadman(False)
         self._record("estop", "reset", "")
         self._changed()

@@ -210,6 +210,10 @@ class SceneView:
                 precision="float32",
             )
 
+    def path_names(self) -> tuple[str, ...]:
+        """Names of the preview paths drawn now ("theoretical", "compensated_holes", ...)."""
+        return tuple(self._paths)
+
     def clear_paths(self) -> None:
         for handle in self._paths.values():
             handle.remove()

@@ -1,0 +1,151 @@
+"""The operator session without a browser: preconditions refuse and change nothing; the whole
+workflow compensates to < 0.1 mm; results export as JSON, CSV and PNG; the log is written atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.session import Session, StepError
+from app.station import Scenario
+from robot.track import PAPER_CASES
+
+JOG_STEP_M = 0.02
+
+
+def calibration_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One hand-eye calibration file per test run (`trimule calibrate`'s routine), shared by the
+    session and browser tests."""
+    from app.calibration import run_calibration
+
+    path = tmp_path_factory.getbasetemp() / "trimule-calibration.json"
+    if not path.exists():
+        run_calibration(str(path), seed=0, poses=10)
+    return path
+
+
+def jog_into_view(session: Session, max_rounds: int = 20) -> None:
+    """A scripted operator: follow the guidance line's suggested jogs until the marker is in view."""
+    for _ in range(max_rounds):
+        live = session.live_view()
+        if live.in_view:
+            return
+        for sign, axis, mm in re.findall(r"([+-])([XY]) (\d+) mm", live.guidance_md):
+            for _ in range(min(5, max(1, round(int(mm) / 20)))):
+                session.jog_translate("XY".index(axis), (1.0 if sign == "+" else -1.0) * JOG_STEP_M)
+        session.wait_until_still()
+    raise AssertionError(f"marker never came into view: {live.guidance_md}")
+
+
+@pytest.fixture(scope="module")
+def cal_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return calibration_file(tmp_path_factory)
+
+
+@pytest.fixture
+def s1_session():
+    """Station 1 (the datum starts outside the camera's view), case c, no calibration loaded."""
+    sc = Scenario(name="case-c", station=1, seed=7, deviation=PAPER_CASES["case-c"])
+    with Session(sc, calibration_path=None, spacemouse=False) as session:
+        yield session
+
+
+def _snapshot(session: Session) -> tuple:
+    st = session.status()
+    return (st.steps, st.calibration, st.station, session.results_json())
+
+
+def test_missing_preconditions_refuse_and_change_nothing(s1_session: Session) -> None:
+    s = s1_session
+    before = _snapshot(s)
+    cases = [
+        (s.estimate, "capture"),
+        (s.compensate, "estimate"),
+        (s.preview, "compensation"),
+        (s.auto_align, "calibration"),
+        (s.capture, "marker_in_view"),  # at home the S1 datum is outside the image
+        (lambda: s.jog_translate(0, 0.01), "deadman"),
+        (lambda: s.load_calibration("/nonexistent/calibration.json"), "calibration_file"),
+        (lambda: s.set_deviation("typed values", translation_mm=(50, 0, 0), rotation_deg=(0, 0, 0)), "valid_deviation"),
+        (s.results_csv, "preview"),
+    ]
+    for step, missing in cases:
+        with pytest.raises(StepError) as info:
+            step()
+        assert info.value.missing == missing, (missing, str(info.value))
+        assert str(info.value)  # a sentence for the operator
+        assert _snapshot(s) == before
+    s.set_deadman(True)
+    s.estop()
+    with pytest.raises(StepError, match="e-stop is latched") as info:
+        s.jog_translate(0, 0.01)
+    assert info.value.missing == "estop_clear"
+    with pytest.raises(StepError):
+        s.move_to_station(2)
+    assert s.status().station == 1
+    assert "e-stop reset" in s.reset_estop().lower()
+    with pytest.raises(StepError, match="deadman"):  # a reset needs the enable pressed afresh
+        s.jog_translate(0, 0.01)
+    s.set_deadman(True)
+    x0 = s.teleop.state().tool_tip_B[0]
+    s.jog_translate(0, -0.01)
+    assert s.wait_until_still()
+    assert s.teleop.state().tool_tip_B[0] == pytest.approx(x0 - 0.01, abs=1e-6)
+
+
+def test_workflow_compensates_below_0_1_mm_and_exports(s1_session: Session, cal_path: Path, tmp_path: Path) -> None:
+    s = s1_session
+    s._log_path = tmp_path / "session-log.json"  # the optional atomic log
+    assert "loaded" in s.load_calibration(cal_path)
+    s.set_deadman(True)
+    jog_into_view(s)
+    assert "Captured" in s.capture()
+    s.estimate()
+    s.compensate()
+    results = s.results()
+    after = np.array([h["after_mm"] for h in results["holes"]])
+    before = np.array([h["before_mm"] for h in results["holes"]])
+    assert after.max() < 0.1, after
+    assert before.max() > 1.0  # the deviation was real
+    assert results["orientation_after_deg"] < 0.01
+    assert set(s.preview_paths()[0]) == {"theoretical", "uncompensated", "compensated"}
+    rows = list(csv.reader(io.StringIO(s.results_csv())))
+    assert rows[0][0] == "hole" and len(rows) == 1 + 4 + 1
+    assert float(rows[4][4]) == pytest.approx(after[3, 0], abs=1e-5)
+    png = s.plot_png()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    doc = json.loads(s.results_json())
+    assert doc["compensation"]["rms_mm"] < 0.01 and len(doc["holes"]) == 4
+    log = json.loads(s._log_path.read_text())
+    assert [e["step"] for e in log["events"]][-3:] == ["estimate", "compensate", "preview"]
+    assert not list(tmp_path.glob(".session-log.json.*"))  # no temp file left behind
+    # Auto-align brings the camera to the measuring pose (0.3 m, 30°), and measuring there holds.
+    assert "Auto-align done" in s.auto_align(wait=True)
+    T_C_T = s._estimate.measurement.pose.T_C_T  # the capture before alignment was square-on
+    assert math.degrees(math.acos(abs(T_C_T[2, 2]))) < 10.0
+    s.capture()
+    s.estimate()
+    tilt = math.degrees(s._estimate.measurement.pose.tilt_rad)
+    assert 20.0 <= tilt <= 40.0
+    s.compensate()
+    assert max(max(h["after_mm"]) for h in s.results()["holes"]) < 0.1
+
+
+def test_deviation_choices_and_station_moves(s1_session: Session) -> None:
+    s = s1_session
+    assert "case-a" in s.set_deviation("case-a")
+    assert s.status().scenario == "case-a"
+    s.set_deviation("random (seeded)", seed=11)
+    assert s.status().scenario == "random seed 11"
+    s.set_deviation("typed values", translation_mm=(1.0, -2.0, 3.0), rotation_deg=(0.1, 0.2, -0.3))
+    assert s.status().scenario.startswith("typed (1.00, -2.00, 3.00)")
+    s.move_to_station(3)
+    assert s.status().station == 3
+    assert abs(s.datum_pose_W()[0, 3] - s.robot_drawing().T_W_B[0, 3]) < 0.5  # the S3 datum, beside the robot
