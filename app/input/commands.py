@@ -155,8 +155,8 @@ class CommandStream:
             d, r = vec3.vec(step.translation_B), vec3.vec(step.rotation_B)
         except (TypeError, ValueError):
             return False
-        if not (vec3.finite(d) and vec3.finite(r)):
-            return False
+        if not (vec3.finite(d) and math.isfinite(vec3.norm(r))):
+            return False  # |r| can overflow to inf even when every component is finite
         base = self._target
         tip, axis = (base.tool_tip_B, base.tool_axis_B) if base else (tool_tip_B, tool_axis_B)
         return self.push_target(vec3.add(tip, d), vec3.rotate(axis, r), "jog_step")
