@@ -1,0 +1,213 @@
+"""Hand–eye calibration: recovery, degenerate sets, consistency checks, file format, atomicity."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import vision.handeye as he
+from vision.exceptions import CalibrationFileError, DegenerateMotion, InconsistentSamples
+from vision.handeye import (
+    calibrate_hand_eye,
+    check_motion_diversity,
+    load_calibration,
+    save_calibration,
+)
+from vision.metrics import pose_error
+
+
+def _T(rot: Rotation, t) -> np.ndarray:
+    M = np.eye(4)
+    M[:3, :3] = rot.as_matrix()
+    M[:3, 3] = t
+    return M
+
+
+X_TRUE = _T(Rotation.from_euler("xyz", [8, -4, 95], degrees=True), [0.045, -0.02, 0.11])
+T_B_T = _T(Rotation.from_euler("xyz", [180, 1, 20], degrees=True), [0.9, 0.1, -0.35])
+
+
+def _noisy(T: np.ndarray, rng, rot_deg: float, trans_m: float) -> np.ndarray:
+    d = _T(
+        Rotation.from_rotvec(rng.normal(0, math.radians(rot_deg), 3)),
+        rng.normal(0, trans_m, 3),
+    )
+    return d @ T
+
+
+def _samples(
+    n: int,
+    rng,
+    *,
+    mode: str = "wide",
+    cam_noise=(0.002, 0.01e-3),
+    robot_noise=(0.001, 0.005e-3),
+):
+    """Robot poses around a station and the camera's marker poses they imply."""
+    A, B = [], []
+    for _ in range(n):
+        if mode == "wide":
+            r = Rotation.from_euler("xyz", rng.uniform(-25, 25, 3), degrees=True)
+        elif mode == "one_axis":
+            r = Rotation.from_euler("z", rng.uniform(-40, 40), degrees=True)
+        else:  # translation only (track moves)
+            r = Rotation.identity()
+        E = _T(r * Rotation.from_euler("x", 180, degrees=True), [0.9, 0.1, 0.05])
+        E[:3, 3] += rng.uniform(-0.06, 0.06, 3)
+        C = np.linalg.inv(E @ X_TRUE) @ T_B_T
+        A.append(_noisy(E, rng, *robot_noise))
+        B.append(_noisy(C, rng, *cam_noise))
+    return A, B
+
+
+def test_recovers_x_with_small_noise():
+    rng = np.random.default_rng(0)
+    A, B = _samples(12, rng)
+    res = calibrate_hand_eye(A, B)
+    dt, dr = pose_error(res.X, X_TRUE)
+    assert dt < 0.05 and dr < 0.01  # mm, deg
+    assert set(res.methods) >= set(he.METHODS)
+    assert res.disagreeing == ()
+    assert res.consistency.target_trans_rms_m < 0.05e-3
+    assert res.leave_one_out.trans_m.max() < 0.05e-3
+    assert pose_error(res.consistency.T_B_T, T_B_T)[0] < 0.05
+
+
+def test_every_opencv_method_is_run_and_scored():
+    rng = np.random.default_rng(1)
+    A, B = _samples(10, rng)
+    res = calibrate_hand_eye(A, B, refine=False, leave_one_out=False)
+    assert res.method in he.METHODS
+    for name in he.METHODS:
+        m = res.methods[name]
+        assert m.X is not None and pose_error(m.X, X_TRUE)[0] < 0.1
+    # A tolerance below the noise flags every method that is not the chosen one.
+    strict = calibrate_hand_eye(A, B, tolerance_m=1e-12, tolerance_rad=1e-12, leave_one_out=False)
+    assert len(strict.disagreeing) >= 4
+
+
+@pytest.mark.parametrize("mode", ["translation", "one_axis"])
+def test_degenerate_sets_are_refused(mode):
+    rng = np.random.default_rng(2)
+    A, B = _samples(12, rng, mode=mode)
+    with pytest.raises(DegenerateMotion, match="translations|one axis"):
+        calibrate_hand_eye(A, B)
+
+
+def test_too_few_poses_refused():
+    rng = np.random.default_rng(3)
+    A, _ = _samples(3, rng)
+    with pytest.raises(DegenerateMotion, match="at least"):
+        check_motion_diversity(A)
+
+
+def test_tsai_would_silently_fail_on_the_refused_set():
+    # Why the refusal exists: on pure translations OpenCV's Tsai returns an X that is nowhere
+    # near the truth without raising.
+    rng = np.random.default_rng(4)
+    A, B = _samples(12, rng, mode="translation")
+    X = he._solve_cv("tsai", np.array(A), np.array(B))
+    assert X is None or pose_error(X, X_TRUE)[0] > 10.0
+
+
+def test_mismatched_pairs_are_refused():
+    rng = np.random.default_rng(5)
+    A, B = _samples(10, rng)
+    B[3], B[6] = B[6], B[3]
+    with pytest.raises(InconsistentSamples, match="angles"):
+        calibrate_hand_eye(A, B)
+
+
+def test_leave_one_out_points_at_a_bad_sample():
+    rng = np.random.default_rng(6)
+    A, B = _samples(12, rng)
+    B[4] = _T(Rotation.identity(), [0.0, 0.0, 0.003]) @ B[4]  # marker read 3 mm off
+    res = calibrate_hand_eye(A, B)
+    pred = res.leave_one_out.predict_trans_m
+    assert int(np.argmax(pred)) == 4 and pred[4] > 2e-3
+
+
+def test_file_round_trip(tmp_path):
+    rng = np.random.default_rng(7)
+    A, B = _samples(10, rng)
+    res = calibrate_hand_eye(A, B)
+    path = tmp_path / "handeye.json"
+    save_calibration(path, res)
+    cal = load_calibration(path)
+    assert np.allclose(cal.X, res.X, atol=1e-15)
+    assert cal.method == res.method
+    assert cal.T_B_E.shape == (10, 4, 4) and np.allclose(cal.T_C_T, B)
+    assert cal.report["consistency"]["target_trans_rms_mm"] < 0.05
+    assert cal.created_utc
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda d: d.update(format="other"), "format"),
+        (lambda d: d.update(version=99), "version"),
+        (lambda d: d.pop("X"), "X: missing"),
+        (lambda d: d.update(X=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "X: must be 4x4"),
+        (lambda d: d["X"][0].__setitem__(0, 2.0), "X: rotation"),
+        (lambda d: d["samples"][2].pop("T_C_T"), r"samples\[2\]"),
+        (lambda d: d["samples"][1]["T_B_E"][3].__setitem__(0, 1.0), r"samples\[1\].T_B_E"),
+        (lambda d: d.update(method=3), "method"),
+    ],
+)
+def test_load_validates_and_names_the_key(tmp_path, edit, key):
+    rng = np.random.default_rng(8)
+    A, B = _samples(6, rng)
+    path = tmp_path / "cal.json"
+    save_calibration(path, calibrate_hand_eye(A, B, leave_one_out=False))
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+    with pytest.raises(CalibrationFileError, match=key):
+        load_calibration(path)
+
+
+def test_load_reports_missing_and_garbage_files(tmp_path):
+    with pytest.raises(CalibrationFileError, match="no such"):
+        load_calibration(tmp_path / "nope.json")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(CalibrationFileError, match="not valid JSON"):
+        load_calibration(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("where", ["dump", "replace"])
+def test_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, where):
+    rng = np.random.default_rng(9)
+    A, B = _samples(6, rng)
+    path = tmp_path / "cal.json"
+    save_calibration(path, calibrate_hand_eye(A, B, leave_one_out=False))
+    before = path.read_bytes()
+    A2, B2 = _samples(6, np.random.default_rng(10))
+    res2 = calibrate_hand_eye(A2, B2, leave_one_out=False)
+
+    if where == "dump":
+        real_dump = json.dump
+
+        def dying_dump(obj, f, **kw):  # half the document reaches the disk, then the crash
+            f.write(json.dumps(obj, **kw)[:200])
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(json, "dump", dying_dump)
+    else:
+
+        def dying_replace(src, dst):
+            raise OSError("disk full")
+
+        monkeypatch.setattr(os, "replace", dying_replace)
+    with pytest.raises((KeyboardInterrupt, OSError)):
+        save_calibration(path, res2)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]  # no temp file left behind
+    assert np.allclose(load_calibration(path).X, calibrate_hand_eye(A, B, leave_one_out=False).X)
+    if where == "dump":
+        assert real_dump is json.dump
