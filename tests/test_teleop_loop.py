@@ -260,3 +260,15 @@ def test_background_thread_api():
     s = loop.state()
     assert s.tool_tip_B[1] > 0.0 and s.T_B_E.shape == (4, 4)
     assert s.T_B_E[:3, 3] == pytest.approx(s.tool_tip_B, abs=1e-9)
+
+
+def test_unreachable_gizmo_target_stops_at_the_edge_and_is_dropped():
+    loop, _ = rig(deadman="off", max_tcp_speed=0.25)
+    loop.set_gizmo_target((0.0, 0.9, 1.75), (0.0, 0.0, 1.0))  # 0.4 m past the workspace radius
+    for _ in range(400):
+        s = loop.run_ticks(1)
+        if s.target is None:
+            break
+    assert s.target is None and any("out of reach" in m for m in s.messages)
+    assert loop.robot.params.workspace.radius - 0.002 < s.tool_tip_B[1] <= 0.5
+    loop.robot.check_joint_limits(s.joints)

@@ -406,12 +406,20 @@ class TeleopLoop:
             hits.append("watchdog")
             self._message(f"watchdog: {dt * 1e3:.0f} ms since the last tick; motion held")
         elif dt_move > 0.0:
+            joints_before = self._joints
             desired = self._desired(command, dt_move, hits)
             if desired is not None:
                 self._move(desired[0], desired[1], dt_move, hits)
             if command.kind == "target" and command.target is not None:
                 t = command.target
-                if (
+                if desired is not None and self._joints is joints_before:
+                    # No joint moved: the limits are deterministic, so the next tick would be the
+                    # same. Drop the target instead of leaving it pending forever.
+                    self._commands.clear_target()
+                    self._message(
+                        f"{t.source} target out of reach ({', '.join(hits)}): stopped at the last feasible pose"
+                    )
+                elif (
                     vec3.norm(vec3.sub(t.tool_tip_B, self._tip)) < _TARGET_REACHED_M
                     and vec3.angle_between(t.tool_axis_B, self._axis) < _TARGET_REACHED_RAD
                 ):
