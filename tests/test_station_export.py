@@ -170,6 +170,16 @@ def test_plain_opencv_recovers_camera_to_marker_pose(export_dir: Path, tmp_path:
     assert worst < 0.5, results
 
 
+def test_seeded_deviation_export_keeps_the_datum_in_view(tmp_path: Path) -> None:
+    (tmp_path / "s.toml").write_text("seed = 21\n[views]\ncount = 2\n")
+    out = render_scenario(tmp_path / "s.toml", tmp_path / "out", progress=None)
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["ground_truth"]["deviation"]["translation_mm"] != [0.0, 0.0, 0.0]
+    for view in scene["views"]:
+        T_C_T = np.array(view["ground_truth"]["T_C_T_primary"])
+        assert np.linalg.norm(T_C_T[:3, 3]) == pytest.approx(view["plan"]["distance_m"], abs=1e-9)
+
+
 def test_failure_mid_render_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     (tmp_path / "scenario.toml").write_text(SCENARIO.replace("count = 6", "count = 3"))
     real = export._write_view

@@ -26,8 +26,9 @@ leaves nothing half-written)::
   ``T_E_C`` (X), ``T_W_T`` (the station's datum poses in W, primary and secondary).
 
 Poses are 4x4 row-major lists ``T_a_b`` (pose of b in a), metres. Views circle the primary datum
-(`planning.plan_views`) and are reached through the IK in the nominal base frame, as a controller
-would; the true images carry the hidden deviation D.
+(`planning.plan_views`: ``plan`` gives the true camera-to-datum distance, tilt and azimuth) and
+are reached through the closed-form IK; the controller's ``T_B_E`` is in the nominal base frame,
+so ``T_B_E @ X @ T_C_T`` differs from the nominal datum pose by the hidden deviation D.
 """
 
 from __future__ import annotations
@@ -130,7 +131,11 @@ def render_views(
     k = scenario.station
     D = scenario.deviation_for()
     X = T_E_C_MOUNT
-    T_B_T = np.linalg.inv(T_W_B_nominal(k)) @ T_W_P @ T_P_datum(k, 0)  # nominal: what the controller knows
+    # Aim at the datum as it truly lies relative to the (deviated) base, as an operator guiding the
+    # camera onto it would: the views then have exactly the planned distance and tilt, and the
+    # whole marker is in frame even for a large seeded D. Only the aiming uses D; the export's
+    # measurement side (images, T_B_E) is what a controller would record.
+    T_B_T = np.linalg.inv(T_W_B_nominal(k) @ D.matrix) @ T_W_P @ T_P_datum(k, 0)
     views = plan_views(
         T_B_T,
         scenario.views.count,

@@ -411,7 +411,11 @@ class StationThread:
 
     def __init__(self, factory: Callable[[], SimStation]) -> None:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="station-render")
-        self._station = self._pool.submit(factory).result()
+        try:
+            self._station = self._pool.submit(factory).result()
+        except BaseException:
+            self._pool.shutdown(wait=True)
+            raise
 
     def submit(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> Future[T]:
         """Queue ``fn(station, *args, **kwargs)`` on the worker thread; returns its future."""
