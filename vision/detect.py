@@ -15,10 +15,11 @@ Pipeline for one grey image:
 4. *Sub-pixel centre*: grey-weighted centroid, weights ``clip((b − I)/(b − k), 0, 1)`` with the
    local white level b (ring just outside the edge) and black level k (core), inside the edge
    ellipse grown by a few pixels. Measured on supersampled synthetic renders (tests,
-   ``test_vision_detect.py``), against the exact projected ellipse centre: the grey centroid is
-   5–10x more accurate than ``fitEllipse`` on the pixel contour (which is quantised to the
-   pixel grid), so the centroid is the measurement and the edge ellipse is only the ROI and the
-   shape check. This matches notes/peers-and-accuracy.md §4b A (0.01 vs 0.1 px class).
+   ``test_vision_detect.py``, 8x supersampled, 0.25–0.5 m, 0–45° tilt), against the exact
+   projected ellipse centre: grey centroid 0.002–0.007 px rms, ``fitEllipse`` on the pixel
+   contour 0.06–0.11 px (it is quantised to the pixel grid). So the centroid is the measurement
+   and the edge ellipse is only its window and the shape check; notes/peers-and-accuracy.md
+   §4b A found the same ranking (0.01 vs 0.1 px class).
 
 What is measured is the centre of the *imaged ellipse*, not the image of the circle centre; the
 difference (perspective eccentricity) is corrected in `vision.pose`.
@@ -417,6 +418,23 @@ def detect_marker(
         m = cfg.border_margin_px + cfg.roi_grow_px + 3.0
         return x < m or y < m or x + bw > w - m or y + bh > h - m
 
+    semi_minor = np.array([c.axes[1] for c in good]) if good else np.zeros(1)
+    axis_ratio = np.array([c.axes[1] / c.axes[0] for c in good]) if good else np.ones(1)
+    # Size and tilt first: tiny or grazing views also lose circles, and "move closer" or
+    # "view more square-on" is the useful advice then.
+    if len(good) >= n // 2 and np.median(semi_minor) < cfg.min_semi_minor_px:
+        raise RefusedView(
+            "too_small",
+            f"circles are {np.median(semi_minor):.1f} px across their semi-minor axes "
+            f"(< {cfg.min_semi_minor_px}); move closer",
+        )
+    if len(good) >= n // 2 and np.median(axis_ratio) < cfg.min_axis_ratio:
+        tilt = math.degrees(math.acos(min(1.0, float(np.median(axis_ratio)))))
+        raise RefusedView(
+            "too_oblique",
+            f"circles are foreshortened to {np.median(axis_ratio):.2f} (≈{tilt:.0f}° tilt, "
+            f"limit {math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
+        )
     if len(good) != n or any(near_border(c) for c in good):
         if any(near_border(c) for c in sized) or len(good) < n and _plate_touches_border(grey):
             raise RefusedView("partial", f"found {len(good)} of {n} circles; the marker is cut by the frame")
@@ -427,9 +445,12 @@ def detect_marker(
                 f"found {len(good)} of {n} circles; {len(bad)} misshapen (edge deviates "
                 f"{worst:.1f} px from an ellipse)",
             )
+        if len(good) > n:
+            raise RefusedView(
+                "not_identified",
+                f"{len(good)} circle-like blobs for {n} circles (dark spots on the plate?)",
+            )
         raise RefusedView("occluded", f"found {len(good)} of {n} circles")
-    semi_minor = np.array([c.axes[1] for c in good])
-    axis_ratio = np.array([c.axes[1] / c.axes[0] for c in good])
     if semi_minor.min() < cfg.min_semi_minor_px:
         raise RefusedView(
             "too_small",

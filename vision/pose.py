@@ -478,8 +478,14 @@ def measure_marker(
             raise InputError("measure_marker(method='depth') needs depth")
         est = pose_from_depth(det.centres_ideal_px, depth, camera, layout)
         lim = limits or PoseLimits()
+        # Only the tilt limit applies: the residuals of this method are dominated by its own
+        # uncorrected eccentricity, and it has no covariance or planar twin.
         if est.tilt_rad > lim.max_tilt_rad:
-            check_pose(est, lim)
+            raise RefusedView(
+                "too_oblique",
+                f"view is {math.degrees(est.tilt_rad):.1f}° off the plate normal "
+                f"(limit {math.degrees(lim.max_tilt_rad):.0f}°)",
+            )
     else:
         raise InputError(f"method must be 'pnp' or 'depth', got {method!r}")
     return Measurement(det, est)
