@@ -13,13 +13,14 @@ import threading
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from app.station import SimStation, StationError, StationThread
-from app.station.planning import marker_in_view, plan_look_at, plan_views
+from app.station.planning import T_B_datum_nominal, marker_in_view, plan_camera_pose, plan_look_at, plan_views
 from app.station.scene import PAPER_THICKNESS
 from robot.job import HOLE_DIAMETER, PLATE_SIZE, T_W_P, T_P_datum, T_P_plate, holes_T
 from robot.kinematics import TriMule, tool_axis_from_angles
-from robot.mjcf import robot_mjcf
+from robot.mjcf import connect_residual, robot_mjcf, set_joint_qpos
 from robot.track import PAPER_CASES, STATION_X, T_W_B_nominal
 from vision.camera import SensorModel
 from vision.marker import DEFAULT_LAYOUT
@@ -210,6 +211,38 @@ def test_sensor_model_noise_is_seeded_and_distortion_is_reported() -> None:
         assert ca.camera.dist == sensor.dist
         ideal, depth = a.render_ideal()
         assert not np.array_equal(ideal, ca.rgb) and not np.array_equal(depth, ca.depth)
+
+
+def test_planners_reach_the_camera_pose_up_to_the_mechanism_roll(station: SimStation) -> None:
+    X = station.truth().T_E_C
+    T_B_T = T_B_datum_nominal(1, 1)
+    look = plan_look_at(T_B_T, 0.33, math.radians(20.0), math.radians(45.0), X)
+    assert look.position_error < 1e-9 and look.axis_error < 1e-9
+    T_C_T = np.linalg.inv(look.T_B_C) @ T_B_T
+    np.testing.assert_allclose(T_C_T[:3, 3], [0.0, 0.0, 0.33], atol=1e-9)
+    direct = plan_camera_pose(look.T_B_C, X)  # a pose the mechanism can reach: reproduced exactly
+    np.testing.assert_allclose(direct.T_B_C, look.T_B_C, atol=1e-9)
+    rolled = look.T_B_C.copy()
+    rolled[:3, :3] = rolled[:3, :3] @ Rotation.from_euler("z", 40.0, degrees=True).as_matrix()
+    other = plan_camera_pose(rolled, X)  # roll about the optical axis is not free
+    np.testing.assert_allclose(other.T_B_E[:3, 3], (rolled @ np.linalg.inv(X))[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(other.T_B_E[:3, 2], (rolled @ np.linalg.inv(X))[:3, 2], atol=1e-9)
+    assert other.position_error > 1e-3
+
+
+def test_standalone_robot_mjcf_matches_the_kinematics() -> None:
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(robot_mjcf())
+    data = mujoco.MjData(model)
+    robot = TriMule()
+    joints = robot.inverse((0.2, -0.1, 1.8), tool_axis_from_angles(math.radians(20.0), math.radians(30.0)))
+    set_joint_qpos(model, data, joints)
+    mujoco.mj_forward(model, data)
+    assert connect_residual(model, data) < 1e-12
+    T = robot.tool_pose(joints)
+    np.testing.assert_allclose(data.body("ee").xpos, T[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(data.body("ee").xmat.reshape(3, 3), T[:3, :3], atol=1e-12)
 
 
 def test_committed_robot_mjcf_is_current() -> None:

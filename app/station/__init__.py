@@ -13,12 +13,20 @@ Public API (see each module's docstring for frames and units):
 from app.station.bench import bench_render
 from app.station.errors import ScenarioError, StationError
 from app.station.export import render_scenario, render_views
-from app.station.planning import CameraPlan, ViewSpec, plan_camera_pose, plan_look_at, plan_views
+from app.station.planning import (
+    CameraPlan,
+    T_B_datum_nominal,
+    ViewSpec,
+    plan_camera_pose,
+    plan_look_at,
+    plan_views,
+)
 from app.station.scenario import CameraOptions, Scenario, ViewOptions, load_scenario, parse_scenario
 from app.station.station import Capture, GroundTruth, SimStation, StationThread, marker_poses_W
 
 __all__ = [
     "CameraPlan",
+    "T_B_datum_nominal",
     "ViewSpec",
     "bench_render",
     "plan_camera_pose",

@@ -27,7 +27,9 @@ from scipy.spatial.transform import Rotation
 
 from app.station.errors import StationError
 from robot.errors import UnreachableError
+from robot.job import T_W_P, T_P_datum
 from robot.kinematics import JointState, TriMule
+from robot.track import T_W_B_nominal
 from vision.camera import DEPTH_RANGE, PAPER_CAMERA, CameraModel
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
 
@@ -74,6 +76,12 @@ def plan_camera_pose(
     T_B_E = np.asarray(T_B_C, dtype=float) @ np.linalg.inv(X)
     plan = _plan(robot, T_B_E[:3, 3], T_B_E[:3, 2], np.asarray(X, dtype=float), C_previous)
     return _with_errors(plan, np.asarray(T_B_C)[:3, 3], np.asarray(T_B_C)[:3, 2])
+
+
+def T_B_datum_nominal(station: int, datum: int = 0) -> np.ndarray:
+    """Nominal pose of a datum marker in the nominal base frame B at a station (what a controller
+    knows from the workpiece model): ``inv(T_W_B_nominal(k)) @ T_W_P @ T_P_datum(k, j)``."""
+    return np.linalg.inv(T_W_B_nominal(station)) @ T_W_P @ T_P_datum(station, datum)
 
 
 def view_direction(T_B_T: np.ndarray, tilt: float, azimuth: float) -> np.ndarray:
