@@ -127,7 +127,6 @@ def render_views(
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise StationError(f"--out {out}: directory is not empty (pass overwrite to replace it)")
     say = progress or (lambda _msg: None)
-    out.parent.mkdir(parents=True, exist_ok=True)
     k = scenario.station
     D = scenario.deviation_for()
     X = T_E_C_MOUNT
@@ -145,6 +144,7 @@ def render_views(
         max_tilt=math.radians(scenario.views.max_tilt_deg),
         layout=layout,
     )
+    out.parent.mkdir(parents=True, exist_ok=True)  # only once the views are known to be reachable
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
         records = []
