@@ -4,7 +4,8 @@
   -> parse -> axis map -> limits -> closed-form IK -> state snapshot (with the FK pose ``T_B_E``
   read), ticks run back to back on a manual clock.
 * ``teleop_jitter_p99_ms``: the loop running in its own thread at 100 Hz on the real clock
-  (``time.sleep`` pacing with a sub-millisecond yield-spin at the end), p99 of how late each tick
+  (``time.sleep`` pacing, SCHED_FIFO when permitted, else a sub-millisecond yield-spin at the
+  end), p99 of how late each tick
   starts against its fixed 10 ms schedule; ``teleop_interval_jitter_p99_ms`` is p99 of
   |tick interval - 10 ms|.
 """
@@ -47,7 +48,7 @@ def _throughput(seconds: float) -> tuple[float, float]:
     return n / total, float(np.median(durations)) * 1e6
 
 
-def _jitter(seconds: float, rate_hz: float = 100.0) -> tuple[float, float]:
+def _jitter(seconds: float, rate_hz: float = 100.0) -> tuple[float, float, bool]:
     """For the threaded loop, in ms: p99 of how late each tick starts against its fixed schedule,
     and p99 of |tick interval - period| (which counts one late tick twice)."""
     loop = TeleopLoop(config=TeleopConfig(rate_hz=rate_hz))
@@ -64,18 +65,19 @@ def _jitter(seconds: float, rate_hz: float = 100.0) -> tuple[float, float]:
     times = np.asarray(loop.tick_times)[1:]  # the first tick includes thread start-up
     late_ms = (times[:, 1] - times[:, 0]) * 1e3
     interval_ms = np.abs(np.diff(times[:, 1]) - 1.0 / rate_hz) * 1e3
-    return float(np.percentile(late_ms, 99)), float(np.percentile(interval_ms, 99))
+    return float(np.percentile(late_ms, 99)), float(np.percentile(interval_ms, 99)), loop.realtime
 
 
 def bench_teleop(quick: bool) -> dict[str, float]:
     """The teleop figures; about 6 s, or about 2.3 s with ``quick``."""
     hz, tick_us = _throughput(0.3 if quick else 1.0)
-    p99, interval_p99 = _jitter(2.0 if quick else 5.0)
+    p99, interval_p99, realtime = _jitter(2.0 if quick else 5.0)
     return {
         "teleop_loop_hz": hz,
         "teleop_tick_median_us": tick_us,
         "teleop_jitter_p99_ms": p99,
         "teleop_interval_jitter_p99_ms": interval_p99,
+        "teleop_realtime_priority": float(realtime),  # 1.0: the loop thread ran SCHED_FIFO
     }
 
 

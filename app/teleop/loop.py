@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -56,15 +57,30 @@ _SINGULARITY_RECHECK = 0.005
 _SPIN_S = 0.0008
 
 
-def _sleep_until(deadline: float) -> None:
-    """Sleep to ``deadline`` (perf_counter s): ``time.sleep`` for all but the last 0.8 ms, then
-    yield in a loop. Plain sleep overshoots by up to a few ms on a loaded VM; the short yield-spin
-    keeps tick starts within a fraction of a millisecond while letting other threads run."""
+def _sleep_until(deadline: float, spin: bool) -> None:
+    """Sleep to ``deadline`` (perf_counter s). Without real-time scheduling, plain sleep wakes up to
+    a few ms late on a loaded VM, so the last 0.8 ms is spent yielding in a loop (other threads
+    still run); with SCHED_FIFO the wake-up is already within ~0.1 ms and no spin is needed."""
     remaining = deadline - time.perf_counter()
+    if not spin:
+        if remaining > 0.0:
+            time.sleep(remaining)
+        return
     if remaining > _SPIN_S:
         time.sleep(remaining - _SPIN_S)
     while time.perf_counter() < deadline:
         time.sleep(0)
+
+
+def _try_realtime(priority: int | None) -> bool:
+    """Ask SCHED_FIFO for the calling thread; False when not allowed or not on Linux."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        return False
+    return True
 
 
 class ManualClock:
@@ -143,6 +159,7 @@ class TeleopLoop:
         self._stop = threading.Event()
         # (scheduled, actual) perf_counter start of each threaded tick, for jitter figures
         self.tick_times: deque[tuple[float, float]] = deque(maxlen=100_000)
+        self.realtime = False  # True once the loop thread got SCHED_FIFO
         if recorder is not None:
             recorder.header(
                 rate_hz=self.config.rate_hz,
@@ -344,6 +361,10 @@ class TeleopLoop:
         self.stop()
 
     def _run(self) -> None:
+        self.realtime = _try_realtime(self.config.realtime_priority)
+        if not self.realtime and self.config.realtime_priority is not None:
+            with self._lock:
+                self._message("teleop loop runs at normal priority (SCHED_FIFO not permitted)")
         period = self.config.period
         next_t = time.perf_counter()
         last = self.clock()
@@ -353,7 +374,7 @@ class TeleopLoop:
             self.step(now - last)
             last = now
             next_t += period
-            _sleep_until(next_t)
+            _sleep_until(next_t, spin=not self.realtime)
             if time.perf_counter() - next_t > period:
                 next_t = time.perf_counter()  # fell behind: skip, never burst to catch up
 
