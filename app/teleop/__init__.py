@@ -14,4 +14,6 @@ from app.teleop.config import TeleopConfig as TeleopConfig
 from app.teleop.loop import ManualClock as ManualClock
 from app.teleop.loop import TeleopLoop as TeleopLoop
 from app.teleop.replay import replay_session as replay_session
+from app.teleop.settings import TeleopSettings as TeleopSettings
+from app.teleop.settings import teleop_settings as teleop_settings
 from app.teleop.state import TeleopState as TeleopState
