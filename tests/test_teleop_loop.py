@@ -55,7 +55,7 @@ def test_table_i_axis0_pushes_along_plus_y_axis2_along_minus_z_axis5_nothing():
 def test_table_i_axes_3_and_4_tilt_the_tool_axis_about_y_and_x():
     loop, device = rig()
     loop.set_ui_enable(True)
-    s = drive(loop, device, r=(0, FULL, 0), ticks=100)  # axis 4 = Ry... device Ry is axis 4
+    s = drive(loop, device, r=(0, FULL, 0), ticks=100)  # (Rx, Ry, Rz): device axis 4 deflected
     # axis 4 -> rotation about +X_B: z turns toward -y
     assert s.tool_axis_B[1] < -0.05 and abs(s.tool_axis_B[0]) < 1e-6
     loop2, device2 = rig()
@@ -174,7 +174,8 @@ def test_workspace_edge_clamps_at_the_last_feasible_pose_with_a_message():
     loop.set_ui_enable(True)
     s = drive(loop, device, t=(FULL, 0, 0), ticks=400)  # +Y_B for 1 m worth of motion
     ws = loop.robot.params.workspace
-    assert "workspace.radius" in s.limits_hit and any("workspace.radius" in m for m in s.messages)
+    assert "workspace.radius" in s.limits_hit
+    assert any("clamped at the last feasible pose: workspace.radius" in m for m in s.messages)
     assert ws.radius - 0.002 < math.hypot(*s.tool_tip_B[:2]) <= ws.radius
     loop.robot.check_joint_limits(s.joints)
     back = drive(loop, device, t=(-FULL, 0, 0), ticks=2)

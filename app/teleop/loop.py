@@ -144,6 +144,7 @@ class TeleopLoop:
         self._joints = joints
         self._sing_ref = self._measure_singularity(joints)
         self._pending_sing: tuple[float, float, float, float, float] | None = None
+        self._detail: dict[str, str] = {}  # limit name -> the IK's explanation, for messages
 
         self._tick = 0
         self._ui_enable = False
@@ -453,8 +454,10 @@ class TeleopLoop:
         ang_speed = turned / dt if dt > 0.0 else 0.0
         limits = tuple(dict.fromkeys(hits))
         for name in limits:
-            if name not in self._last_limits and name not in ("deadman", "estop"):
-                self._message(f"limit: {name}")
+            if name not in self._last_limits:
+                text = self._limit_message(name)
+                if text:
+                    self._message(text)
         self._last_limits = limits
         return self._snapshot(now, tcp_speed, ang_speed, limits, command, sample, held)
 
@@ -561,6 +564,7 @@ class TeleopLoop:
         try:
             j = self.robot.inverse(tip, axis, C_previous=j0.C if C_previous is None else C_previous)
         except UnreachableError as exc:
+            self._detail[exc.limit] = str(exc)
             return None, exc.limit
         speed = self.robot.params.joint_speed
         for name, now_v, prev_v, limit in (
@@ -606,6 +610,23 @@ class TeleopLoop:
         self._pending_sing = None
 
     # ------------------------------------------------------------------ helpers
+
+    def _limit_message(self, name: str) -> str:
+        """The operator message when a limit starts acting ('' for those that speak for
+        themselves: the deadman, the e-stop and a lost device have their own messages)."""
+        if name in ("deadman", "estop", "device_lost"):
+            return ""
+        if name == "tcp_speed":
+            return f"tool-tip speed capped at {self._tcp_cap * 1e3:.0f} mm/s"
+        if name == "angular_speed":
+            return f"tool-axis turn rate capped at {math.degrees(self.config.max_angular_speed):.0f} deg/s"
+        if name == "watchdog":
+            return f"watchdog: input older than {self.config.watchdog_s * 1e3:.0f} ms counts as zero"
+        if name.startswith("joint_speed."):
+            return f"{name[12:]} at its joint speed limit: step shortened"
+        if name.startswith("singularity."):
+            return f"clamped at the last feasible pose: too close to the {name[12:]} singularity"
+        return f"clamped at the last feasible pose: {self._detail.get(name, name)}"
 
     def _latch(self, reason: str) -> None:
         if self._estop_reason is None:
