@@ -110,7 +110,7 @@ class TeleopLoop:
             UI input only.
         axis_map: SpaceMouse axes -> motion in B (Table I by default).
         clock: monotonic seconds; inject a `ManualClock` to step deterministically.
-        start_joints: initial joint state (default: home).
+        start_joints: initial joint state (default: home); must be within the joint limits.
         recorder: records every input event and tick for deterministic replay.
 
     Thread safety: every public method may be called from any thread; a single lock serialises
@@ -138,6 +138,7 @@ class TeleopLoop:
         self._tcp_cap = self.config.max_tcp_speed
 
         joints = start_joints or self.robot.home()
+        self.robot.check_joint_limits(joints)  # UnreachableError names the joint: refuse to start
         T = self.robot.tool_pose(joints)
         self._tip: Vec3 = vec3.vec(T[:3, 3])
         self._axis: Vec3 = vec3.unit(vec3.vec(T[:3, 2]))
