@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vision.camera import PAPER_CAMERA, SensorModel
-from vision.detect import detect_marker, draw_overlay, identify
+from vision.detect import DetectorConfig, detect_marker, draw_overlay, identify
 from vision.exceptions import RefusedView
 from vision.marker import DEFAULT_LAYOUT
 from vision.pose import ellipse_centres, measure_marker
@@ -68,6 +68,23 @@ def test_noise_and_distortion():
     # ellipses (the residual includes the noise and the distortion's own ellipse skew).
     assert _rms(det.centres_ideal_px, truth) < 0.05
     assert _rms(det.centres_px, truth) > 0.5  # the raw centres are visibly distorted
+
+
+def test_ignores_dark_holes_on_the_grey_workpiece_around_the_marker():
+    # The paper sits on a grey plate (bright for Otsu) that has drilled holes of circle size.
+    T = look_at_pose(0.3, math.radians(25), 0.4, 0.1)
+    img = render_marker_view(T, CAM, background=60)
+    panel = np.zeros_like(img)
+    cv2.rectangle(panel, (60, 40), (470, 440), 255, -1)
+    img[(panel > 0) & (img == 60)] = 150  # grey workpiece around the paper, dark floor beyond
+    corner = ellipse_centres(T, CAM.K, LAY)[LAY.corner_ids[1]]
+    for k, (du, dv) in enumerate([(95, 0), (110, 60), (-20, -90)]):
+        cv2.circle(img, (int(corner[0]) + du, int(corner[1]) + dv), 9 + k, 20, -1, cv2.LINE_AA)
+    m = measure_marker(img, CAM)
+    truth = ellipse_centres(T, CAM.K, LAY)
+    assert np.max(np.linalg.norm(m.detection.centres_px - truth, axis=1)) < 0.05
+    with pytest.raises(RefusedView, match="not_identified"):  # what the filter prevents
+        detect_marker(img, CAM, config=DetectorConfig(min_surround_fraction=0.0))
 
 
 def _expect_refusal(img: np.ndarray, reason: str) -> RefusedView:

@@ -66,6 +66,8 @@ class DetectorConfig:
             for this marker in range), more means a wrong identification.
         roi_grow_px: how far the centroid window extends past the fitted edge.
         anchor_ratio: the anchor blob must be this much larger than its two nearest blobs.
+        min_surround_fraction: with more blobs than circles, blobs whose surroundings are darker
+            than this fraction of the median surroundings are not the marker's.
         min_gap_px: smallest edge-to-edge gap between neighbouring circles (conservative,
             along semi-major axes); below it the centroid windows cannot be kept apart.
     """
@@ -79,6 +81,7 @@ class DetectorConfig:
     roi_grow_px: float = 2.5
     anchor_ratio: float = 1.5
     min_gap_px: float = 3.0
+    min_surround_fraction: float = 0.85
 
 
 @dataclass(frozen=True)
@@ -296,6 +299,17 @@ def identify(
     return order, rms, float(abs(area[best]))
 
 
+def _surround_level(grey: np.ndarray, ell: np.ndarray, offset: float = 3.0) -> np.ndarray:
+    """(N,) median grey level on a loop ``offset`` px outside each ellipse (its background)."""
+    phi = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
+    u0, v0, a, b, th = (c[:, None] for c in ell.T)
+    x, y = (a + offset) * np.cos(phi), (b + offset) * np.sin(phi)
+    u = np.rint(u0 + x * np.cos(th) - y * np.sin(th)).astype(int)
+    v = np.rint(v0 + x * np.sin(th) + y * np.cos(th)).astype(int)
+    h, w = grey.shape
+    return np.median(grey[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], axis=1)
+
+
 def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Grey-weighted centroids of all circles at once.
 
@@ -410,13 +424,20 @@ def detect_marker(
     areas = np.array([c.area for c in cands])
     med = float(np.median(areas))
     sized = [c for c in cands if 0.2 * med <= c.area <= 5.0 * med]
-    good = [c for c in sized if c.deviation <= cfg.max_edge_deviation_px]
-    bad = [c for c in sized if c.deviation > cfg.max_edge_deviation_px]
 
     def near_border(c: _Candidate) -> bool:
         x, y, bw, bh = c.bbox
         m = cfg.border_margin_px + cfg.roi_grow_px + 3.0
         return x < m or y < m or x + bw > w - m or y + bh > h - m
+
+    if len(sized) > n or any(near_border(c) for c in sized):
+        # Dark blobs that are not the marker's (drilled holes, screws on the grey workpiece
+        # around the paper) sit on a darker background than the printed circles: keep the
+        # blobs whose surroundings are as bright as the majority's (the marker's white).
+        level = _surround_level(grey, np.array([[*c.centre, *c.axes, c.angle] for c in sized]))
+        sized = [c for c, lv in zip(sized, level, strict=True) if lv >= cfg.min_surround_fraction * np.median(level)]
+    good = [c for c in sized if c.deviation <= cfg.max_edge_deviation_px]
+    bad = [c for c in sized if c.deviation > cfg.max_edge_deviation_px]
 
     semi_minor = np.array([c.axes[1] for c in good]) if good else np.zeros(1)
     axis_ratio = np.array([c.axes[1] / c.axes[0] for c in good]) if good else np.ones(1)

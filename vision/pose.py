@@ -560,22 +560,44 @@ def fuse_views(
     return FusedPose(T_B_T=T, covariance=cov, rms_px=rms)
 
 
-def stock_baseline(image: np.ndarray, camera: CameraModel, layout: MarkerLayout = DEFAULT_LAYOUT) -> PoseEstimate:
+def stock_baseline(
+    image: np.ndarray,
+    camera: CameraModel,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    *,
+    detection: Detection | None = None,
+) -> PoseEstimate:
     """The stock OpenCV baseline of issue 4: default SimpleBlobDetector + solvePnP ITERATIVE.
 
-    ``cv2.SimpleBlobDetector_create()`` with default parameters finds dark blobs; their order is
-    recovered with the same `identify` as the main detector (the baseline needs
-    correspondences, and this keeps the comparison about centres and pose, not bookkeeping);
-    ``cv2.solvePnP(..., flags=SOLVEPNP_ITERATIVE)`` with the camera's distortion.
+    ``cv2.SimpleBlobDetector_create()`` with default parameters finds dark blobs and gives their
+    centres; ``cv2.solvePnP(..., flags=SOLVEPNP_ITERATIVE)`` with the camera's distortion gives
+    the pose. The baseline needs correspondences, which are bookkeeping, not measurement: with
+    exactly ``layout.count`` blobs they come from `identify`; when the scene adds other dark
+    blobs (a drilled hole beside the marker), each circle takes the keypoint nearest to where
+    our detector (``detection``, computed if not given) identified it. Only keypoint centres
+    enter the pose, so the comparison is about centres and pose, as issue 4 intends.
     """
     grey = to_grey(image)
     kps = cv2.SimpleBlobDetector_create().detect(grey)
-    if len(kps) != layout.count:
-        raise RefusedView("not_identified", f"SimpleBlobDetector found {len(kps)} of {layout.count} blobs")
-    pts = np.array([k.pt for k in kps], dtype=float)
+    pts = np.array([k.pt for k in kps], dtype=float).reshape(-1, 2)
     sizes = np.array([k.size for k in kps], dtype=float) ** 2
-    order, _, _ = identify(pts, sizes, layout, max_homography_rms_px=5.0)
-    img = pts[order]
+    img = None
+    if len(kps) == layout.count:
+        try:
+            order, _, _ = identify(pts, sizes, layout, max_homography_rms_px=5.0)
+            img = pts[order]
+        except RefusedView:
+            img = None
+    if img is None:
+        if len(kps) < layout.count:
+            raise RefusedView("not_identified", f"SimpleBlobDetector found {len(kps)} of {layout.count} blobs")
+        det = detection if detection is not None else detect_marker(image, camera, layout)
+        d = np.linalg.norm(det.centres_px[:, None, :] - pts[None, :, :], axis=2)
+        pick = np.argmin(d, axis=1)
+        near = d[np.arange(layout.count), pick]
+        if len(set(pick.tolist())) != layout.count or np.any(near > det.ellipses[:, 3]):
+            raise RefusedView("not_identified", "SimpleBlobDetector missed some marker circles")
+        img = pts[pick]
     ok, r, t = cv2.solvePnP(layout.points_3d, img, camera.K, camera.dist_array, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok or not np.all(np.isfinite(r)):
         raise RefusedView("bad_fit", "solvePnP ITERATIVE failed")
