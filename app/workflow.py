@@ -229,7 +229,7 @@ def bench_vision(quick: bool) -> dict[str, float]:
     from vision.pose import stock_baseline
 
     with SimStation(0, seed=1) as station:
-        plan = plan_look_at(T_B_T_nominal(0), MEASURING_DISTANCE, MEASURING_TILT, 0.5, T_E_C_MOUNT)
+        plan = plan_look_at(T_B_T_nominal(0), MEASURING_DISTANCE, MEASURING_TILT, math.pi, T_E_C_MOUNT)
         station.set_joints(plan.joints)
         capture = station.capture()
     X = np.asarray(T_E_C_MOUNT)
