@@ -33,6 +33,7 @@ a paper-thin box whose outward normal is n, make z_T = −n.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -95,6 +96,13 @@ class MarkerLayout:
     def count(self) -> int:
         """Number of circles."""
         return int(self.centres.shape[0])
+
+    @cached_property
+    def centres_h(self) -> np.ndarray:
+        """(N, 3) homogeneous plane coordinates (x_T, y_T, 1) of the circle centres."""
+        a = np.column_stack([self.centres, np.ones(self.count)])
+        a.setflags(write=False)
+        return a
 
     @property
     def points_3d(self) -> np.ndarray:

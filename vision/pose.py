@@ -88,15 +88,16 @@ def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> n
 
 
 def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float) -> np.ndarray:
-    # (P, 4, 4) poses → (P, N, 2); radius_scale 0 gives the projected circle centres.
-    H = np.einsum("ij,pjk->pik", K, Ts[:, :3][:, :, [0, 1, 3]])
-    m = np.column_stack([layout.centres, np.ones(layout.count)])
-    p = np.einsum("nk,pik->pni", m, H)
-    h3 = H[:, 2, :2]
-    r2 = (radius_scale * layout.radii) ** 2
-    num = p[..., :2] * p[..., 2:3] - r2[None, :, None] * np.einsum("pij,pj->pi", H[:, :2, :2], h3)[:, None, :]
-    den = p[..., 2] ** 2 - r2[None, :] * np.sum(h3**2, axis=1)[:, None]
-    return num / den[..., None]
+    # (P, 4, 4) poses → (P, N, 2); radius_scale 0 gives the projected circle centres. Plain
+    # batched matmuls: this runs ~10 times per frame inside Gauss–Newton.
+    H = K @ Ts[:, :3][:, :, [0, 1, 3]]  # (P, 3, 3) plane → image homographies
+    p = H @ layout.centres_h.T  # (P, 3, N)
+    h3 = H[:, 2, :2]  # (P, 2)
+    q = (H[:, :2, :2] @ h3[:, :, None])[:, :, 0]  # (P, 2)
+    r2 = (radius_scale * layout.radii) ** 2  # (N,)
+    num = p[:, :2, :] * p[:, 2:3, :] - r2 * q[:, :, None]
+    den = p[:, 2, :] ** 2 - r2 * np.sum(h3 * h3, axis=1)[:, None]
+    return (num / den[:, None, :]).transpose(0, 2, 1)
 
 
 _STEP = 1e-6
@@ -135,16 +136,21 @@ def _gauss_newton(
     radius_scale: float,
     max_iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Minimise |img − model(T)| from a close start; returns T, residuals (N, 2), Jacobian."""
+    """Minimise |img − model(T)| from a close start; returns T, residuals (N, 2), Jacobian.
+
+    The Jacobian returned is the one of the last step; at convergence it differs from the one
+    at the final T only to second order, which the covariance does not resolve.
+    """
     obs = img.reshape(-1)
-    for _ in range(max_iterations):
+    J = None
+    for _ in range(max(1, max_iterations)):
         f, J = _model_and_jacobian(T, K, layout, radius_scale)
         d = np.linalg.solve(J.T @ J, J.T @ (obs - f))
         T = _apply_delta(T, d)
         if abs(d).max() < 1e-9:  # < 1 nm and < 1 nrad: far below any measurable effect
             break
-    f, J = _model_and_jacobian(T, K, layout, radius_scale)
-    return T, (obs - f).reshape(-1, 2), J
+    res = img - _ellipse_centres_many(T[None], K, layout, radius_scale)[0]
+    return T, res, J
 
 
 @dataclass(frozen=True)
@@ -262,7 +268,7 @@ def solve_pnp(
         alt_model = _ellipse_centres_many(T_alt[None], K, layout, scale)[0]
         ratio = _rms(img - alt_model) / max(rms, 1e-12)
     elif len(sols) > 1:
-        T_alt, res_alt, _ = _gauss_newton(sols[1][1], img, K, layout, scale, max_iterations)
+        T_alt, res_alt, _ = _gauss_newton(sols[1][1], img, K, layout, scale, min(max_iterations, 3))
         ratio = _rms(res_alt) / max(rms, 1e-12)
         if ratio < 1.0:  # the other planar solution explains the ellipses better
             T, T_alt, res = T_alt, T, res_alt
