@@ -41,6 +41,19 @@ def test_centroid_hits_the_true_ellipse_centre(distance, tilt_deg):
     assert np.max(np.linalg.norm(det.centres_px - truth, axis=1)) < 0.05
 
 
+def test_centroid_is_insensitive_to_a_lighting_slope():
+    # Light falling off by 40 % across the frame multiplies the printed albedo; without the
+    # ring-plane normalisation this biases centres by ~0.03 px towards the dark side.
+    T = look_at_pose(0.3, math.radians(30), 0.7, 0.3)
+    ideal = render_marker_view(T, CAM, supersample=8, texture_m_per_px=5e-5).astype(float)
+    u = np.arange(CAM.width)[None, :]
+    lit = np.round((ideal * 0.9 + 15.0) * (1.0 - 0.4 * u / CAM.width)).astype(np.uint8)
+    det = detect_marker(lit, CAM)
+    err = det.centres_px - ellipse_centres(T, CAM.K, LAY)
+    assert abs(err[:, 0].mean()) < 0.003
+    assert _rms(det.centres_px, ellipse_centres(T, CAM.K, LAY)) < 0.01
+
+
 @pytest.mark.parametrize("roll_deg", [0, 90, 180, 270, 37])
 def test_identification_is_unambiguous_under_any_roll(roll_deg):
     T = look_at_pose(0.3, math.radians(30), 2.0, math.radians(roll_deg))

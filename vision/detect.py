@@ -382,10 +382,34 @@ def _centroid_batch(
         ring &= inside
         win &= inside
     core = dist < -np.minimum(f32(2.0), 0.5 * b)
-    white = np.where(ring, roi, 0).sum(axis=(1, 2)) / np.maximum(ring.sum(axis=(1, 2)), 1)
-    black = np.where(core, roi, 0).sum(axis=(1, 2)) / np.maximum(core.sum(axis=(1, 2)), 1)
-    contrast = np.maximum(white - black, f32(1e-3))
-    wgt = np.where(win, np.clip((white[:, None, None] - roi) / contrast[:, None, None], 0.0, 1.0), 0)
+    # Shading: light falls off across the plate, and a brightness slope under a circle pulls a
+    # grey centroid towards the darker side (0.02 px for a 30 % fall-off across the image,
+    # measured). Light multiplies the printed albedo, so fit a plane L = c0 + c1 dx + c2 dy to the
+    # white ring and divide it out: white → 1, black → its albedo ratio k, whatever the slope.
+    # Least-squares plane through the ring pixels, from separable moments: dx varies along
+    # columns only and dy along rows only, so most sums reduce over one axis first.
+    rw = ring.astype(f32)
+    dxv, dyv = dx[:, 0, :], dy[:, :, 0]  # (N, S)
+    col, row = rw.sum(axis=1), rw.sum(axis=2)
+    rwi = rw * roi
+    icol, irow = rwi.sum(axis=1), rwi.sum(axis=2)
+    A = np.empty((len(ell), 3, 3))
+    A[:, 0, 0] = col.sum(axis=1)
+    A[:, 0, 1] = A[:, 1, 0] = (col * dxv).sum(axis=1)
+    A[:, 0, 2] = A[:, 2, 0] = (row * dyv).sum(axis=1)
+    A[:, 1, 1] = (col * dxv * dxv).sum(axis=1)
+    A[:, 2, 2] = (row * dyv * dyv).sum(axis=1)
+    A[:, 1, 2] = A[:, 2, 1] = ((rw * dy).sum(axis=1) * dxv).sum(axis=1)
+    rhs = np.column_stack([icol.sum(axis=1), (icol * dxv).sum(axis=1), (irow * dyv).sum(axis=1)])
+    fit_ok = A[:, 0, 0] >= 8
+    A[~fit_ok] = np.eye(3)  # keeps the solve defined; those circles are refused below
+    coef = np.linalg.solve(A, rhs[:, :, None])[:, :, 0].astype(f32)
+    light = coef[:, 0, None, None] + coef[:, 1, None, None] * dx + coef[:, 2, None, None] * dy
+    white = coef[:, 0]
+    norm = roi / np.maximum(light, f32(1.0))
+    k = np.where(core, norm, 0).sum(axis=(1, 2)) / np.maximum(core.sum(axis=(1, 2)), 1)
+    black = k * white
+    wgt = np.where(win, np.clip((1.0 - norm) / np.maximum(1.0 - k, f32(1e-3))[:, None, None], 0.0, 1.0), 0)
     m00 = wgt.sum(axis=(1, 2), dtype=np.float64)
     # Centroid in float64 about the integer window centre (keeps float32 rounding out).
     cu = (wgt.sum(axis=1) @ off) / m00 + ui
@@ -396,7 +420,7 @@ def _centroid_batch(
     hh = ((aa - bb) / (aa + bb)) ** 2
     perim = np.pi * (aa + bb) * (1 + 3 * hh / (10 + np.sqrt(4 - 3 * hh)))
     band = np.count_nonzero((wgt > 0.25) & (wgt < 0.75), axis=(1, 2))
-    ok = (white - black >= 10.0) & (m00 > 0)
+    ok = (white - black >= 10.0) & (m00 > 0) & fit_ok
     return np.column_stack([cu, cv]), band / perim / 1.349, ok
 
 
