@@ -8,7 +8,7 @@ Frames: ``T_C_T`` is the pose of the marker frame T in the camera frame C (OpenC
 1. ``solvePnPGeneric(SOLVEPNP_IPPE)`` gives both planar solutions. Square-on, OpenCV's IPPE can
    return NaN rotation vectors (notes: rosys PR #479); non-finite solutions are dropped and
    ``SOLVEPNP_SQPNP`` seeds the refinement instead.
-2. Each solution is refined with ``solvePnPRefineLM``.
+2. Each solution is refined with ``solvePnPRefineLM`` on the raw centres.
 3. Perspective eccentricity: the detector measures the centre of the *imaged ellipse*, which is
    not the image of the circle centre. The pose is refined by Gauss–Newton on the exact model
    ``|measured − ellipse_centre(pose)|`` (dual-conic projection, `ellipse_centres`), started
@@ -25,10 +25,12 @@ Frames: ``T_C_T`` is the pose of the marker frame T in the camera frame C (OpenC
 3D points in C (eq. 5), plate normal by a cross product (eq. 7). Eq. 5 as printed,
 ``Z_C = (Z_far − Z_near)·ε``, drops ``Z_near`` and treats the depth buffer as linear; MuJoCo
 returns metric z-depth, so ``Z_C`` is that depth directly. Eq. 4 with pixel indices u from 0 is
-``tan β_x = (2(u + 0.5)/r_x − 1)·tan(α/2) = (u − c_x)/f``: the +0.5 puts pixel centres where the
-intrinsics have them. Depth is read at the sub-pixel centre by bilinear interpolation of 1/z,
-which is exact on a plane (inverse depth is affine in pixel coordinates there). A full pose is
-then the best rigid fit of the layout to the 3D points (`vision.compensation.fit_rigid`).
+``tan β_x = (2(u + 0.5)/r_x − 1)·tan(α/2) = (u − c_x)/f`` for the paper's centred principal
+point: the +0.5 puts pixel centres where the intrinsics have them. Depth is read at the
+sub-pixel centre by bilinear interpolation of 1/z, which is exact on a plane (inverse depth is
+affine in pixel coordinates there). A full pose is then the best rigid fit of the layout to the
+3D points (`vision.compensation.fit_rigid`). It does not correct eccentricity (the paper does
+not), so it keeps a 0.1 mm-class bias that PnP removes (tests).
 
 Then eq. 6 of the paper with DESIGN.md's names: ``T_B_T = T_B_E @ X @ T_C_T`` (`marker_in_base`).
 """
@@ -317,34 +319,41 @@ def pose_from_depth(
     camera: CameraModel,
     layout: MarkerLayout = DEFAULT_LAYOUT,
     *,
+    depth_px: np.ndarray | None = None,
     depth_range: tuple[float, float] = DEPTH_RANGE,
 ) -> PoseEstimate:
     """The paper's method (eq. 3–7) on measured centres and a metric z-depth map.
 
     Args:
-        points_px: (N, 2) measured centres in ideal pixels, ordered by id. The depth map is
-            indexed in the same ideal pixel grid (MuJoCo renders depth without distortion).
+        points_px: (N, 2) measured centres in ideal (undistorted) pixels, ordered by id; they
+            give the angular positions of eq. 4.
         depth: (H, W) metric z-depth in metres (MuJoCo's depth render).
         camera: the camera; fovy and image size give eq. 3–4.
         layout: the marker layout.
+        depth_px: where to read ``depth`` for each centre, default ``points_px``. Pass the
+            centres as imaged when the depth map is distorted like the image (the station does
+            that when its sensor model distorts).
         depth_range: (near, far) in metres; depths at or beyond them are refused.
     """
     px = np.asarray(points_px, dtype=float)
     if px.shape != (layout.count, 2):
         raise InputError(f"points_px must be ({layout.count}, 2), got {px.shape}")
+    at = px if depth_px is None else np.asarray(depth_px, dtype=float)
+    if at.shape != px.shape:
+        raise InputError(f"depth_px must be {px.shape}, got {at.shape}")
     dep = np.asarray(depth)
     if dep.shape != (camera.height, camera.width):
         raise InputError(f"depth must be {(camera.height, camera.width)}, got {dep.shape}")
-    z = _sample_inverse_depth(dep, px)
+    z = _sample_inverse_depth(dep, at)
     near, far = depth_range
     if not np.all((z > near) & (z < far - 1e-6)):
         raise RefusedView("no_depth", f"depth at a circle centre outside ({near}, {far}) m")
-    # eq. 3: alpha = 2 atan((d/2)/F); eq. 4 with pixel centres at u + 0.5.
-    half_x = math.atan((camera.width / 2) / camera.fx)
-    half_y = math.atan((camera.height / 2) / camera.fy)
-    beta_x = np.arctan((2 * (px[:, 0] + 0.5) / camera.width - 1) * math.tan(half_x))
-    beta_y = np.arctan((2 * (px[:, 1] + 0.5) / camera.height - 1) * math.tan(half_y))
-    pts = np.column_stack([z * np.tan(beta_x), z * np.tan(beta_y), z])  # eq. 5, metric depth
+    # Eq. 3–4: alpha = 2 atan((d/2)/F), tan(beta_x) = (2 (u + 0.5)/r_x − 1) tan(alpha/2). With
+    # the principal point at the image centre (W/2 − 0.5) that is exactly (u − c_x)/f_x, the
+    # form used here so that any principal point works.
+    tan_bx = (px[:, 0] - camera.cx) / camera.fx
+    tan_by = (px[:, 1] - camera.cy) / camera.fy
+    pts = np.column_stack([z * tan_bx, z * tan_by, z])  # eq. 5 with metric depth Z_C = z
     fit = fit_rigid(layout.points_3d, pts)
     T = fit.M
     c = list(layout.corner_ids)
@@ -482,7 +491,7 @@ def measure_marker(
     elif method == "depth":
         if depth is None:
             raise InputError("measure_marker(method='depth') needs depth")
-        est = pose_from_depth(det.centres_ideal_px, depth, camera, layout)
+        est = pose_from_depth(det.centres_ideal_px, depth, camera, layout, depth_px=det.centres_px)
         lim = limits or PoseLimits()
         # Only the tilt limit applies: the residuals of this method are dominated by its own
         # uncorrected eccentricity, and it has no covariance or planar twin.
