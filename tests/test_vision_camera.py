@@ -77,3 +77,18 @@ def test_sensor_rejects_wrong_image():
         SensorModel().apply(np.zeros((512, 512)), PAPER_CAMERA)
     with pytest.raises(InputError, match="camera is"):
         SensorModel().apply(np.zeros((10, 10), np.uint8), PAPER_CAMERA)
+
+
+def test_vision_imports_no_viser_mujoco_or_app():
+    # DESIGN.md: vision is a plain numpy/OpenCV library. A fresh interpreter shows what the
+    # package pulls in (the test process itself may have imported anything).
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, vision, vision.synth;"
+        "bad = sorted({m.split('.')[0] for m in sys.modules} & {'viser', 'mujoco', 'app'});"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
