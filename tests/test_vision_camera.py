@@ -90,5 +90,5 @@ def test_vision_imports_no_viser_mujoco_or_app():
         "bad = sorted({m.split('.')[0] for m in sys.modules} & {'viser', 'mujoco', 'app'});"
         "print(bad); sys.exit(1 if bad else 0)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
