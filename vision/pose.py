@@ -253,11 +253,15 @@ def solve_pnp(
         r2, t2 = cv2.solvePnPRefineLM(obj, img, K, None, r.reshape(3, 1).copy(), t.reshape(3, 1).copy())
         return _rt_to_T(r2.reshape(3), t2.reshape(3))
 
-    # LM-refine both planar solutions on the raw centres; the better one is the working pose.
-    sols = sorted(
-        ((_rms(img - project_centres(T, K, layout)), T) for T in (refine(r, t) for r, t in seeds)),
-        key=lambda s: s[0],
-    )
+    # Both planar solutions are kept. Rank them by their raw fit; LM-refine the better one, and
+    # the other only when it is anywhere near (a clearly worse twin only needs its score).
+    raw = sorted(((_rms(img - project_centres(_rt_to_T(r, t), K, layout)), r, t) for r, t in seeds), key=lambda s: s[0])
+    sols = [(raw[0][0], refine(raw[0][1], raw[0][2]))]
+    if len(raw) > 1:
+        twin = _rt_to_T(raw[1][1], raw[1][2])
+        near = raw[1][0] <= 20 * max(raw[0][0], 1e-3)
+        sols.append((raw[1][0], refine(raw[1][1], raw[1][2]) if near else twin))
+        sols.sort(key=lambda s: s[0])
     scale = 1.0 if correct_eccentricity else 0.0
     # Eccentricity: Gauss-Newton on the exact ellipse-centre model (the offsets change with the
     # pose only to second order, so 2–3 steps from the LM pose converge).
@@ -265,7 +269,7 @@ def solve_pnp(
     rms = _rms(res)
     ratio, T_alt = math.inf, None
     # The other planar solution: only worth refining when its raw fit is anywhere near.
-    if len(sols) > 1 and sols[1][0] > 20 * max(sols[0][0], 1e-3):
+    if len(sols) > 1 and sols[1][0] > 20 * max(sols[0][0], 1e-3):  # noqa: SIM114 (scored only)
         T_alt = sols[1][1]
         alt_model = _ellipse_centres_many(T_alt[None], K, layout, scale)[0]
         ratio = _rms(img - alt_model) / max(rms, 1e-12)
