@@ -149,6 +149,11 @@ def test_quality_report_and_overlay():
     assert 0.01 < q.marker_area_fraction < 0.5
     assert q.blur_sigma_px < 0.6
     assert math.degrees(m.pose.tilt_rad) == pytest.approx(30, abs=0.1)
+    rep = m.report()
+    assert rep["circles_found"] == LAY.count and len(rep["residuals_px"]) == LAY.count
+    assert rep["tilt_deg"] == pytest.approx(30, abs=0.1)
+    assert rep["distance_mm"] == pytest.approx(300, abs=0.1)
+    assert 0 < rep["eccentricity_max_px"] < 1.0 and rep["residual_max_px"] < 0.05
     over = draw_overlay(img, m.detection, T_C_T=m.pose.T_C_T, camera=CAM)
     assert over.shape == (512, 512, 3) and over.dtype == np.uint8
     # Axes are drawn in colour at the marker origin's image.

@@ -269,7 +269,7 @@ def solve_pnp(
     rms = _rms(res)
     ratio, T_alt = math.inf, None
     # The other planar solution: only worth refining when its raw fit is anywhere near.
-    if len(sols) > 1 and sols[1][0] > 20 * max(sols[0][0], 1e-3):  # noqa: SIM114 (scored only)
+    if len(sols) > 1 and sols[1][0] > 20 * max(sols[0][0], 1e-3):
         T_alt = sols[1][1]
         alt_model = _ellipse_centres_many(T_alt[None], K, layout, scale)[0]
         ratio = _rms(img - alt_model) / max(rms, 1e-12)
@@ -457,6 +457,25 @@ class Measurement:
 
     detection: Detection
     pose: PoseEstimate
+
+    def report(self) -> dict[str, object]:
+        """Quality report for the UI and logs (px, mm, deg): detection figures, residuals, tilt,
+        uncertainty and the planar-twin ratio."""
+        res = np.linalg.norm(self.pose.residuals_px, axis=1)
+        p = self.pose
+        return {
+            **self.detection.quality.as_dict(),
+            "method": p.method,
+            "residual_rms_px": p.rms_px,
+            "residual_max_px": float(res.max()),
+            "residuals_px": res.tolist(),
+            "tilt_deg": math.degrees(p.tilt_rad),
+            "distance_mm": float(np.linalg.norm(p.T_C_T[:3, 3])) * 1e3,
+            "std_translation_mm": (p.std_translation_m * 1e3).tolist(),
+            "std_rotation_deg": np.degrees(p.std_rotation_rad).tolist(),
+            "ambiguity_ratio": p.ambiguity_ratio,
+            "eccentricity_max_px": float(np.max(np.linalg.norm(p.eccentricity_px, axis=1))),
+        }
 
 
 def measure_marker(
