@@ -211,3 +211,45 @@ def test_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, where):
     assert np.allclose(load_calibration(path).X, calibrate_hand_eye(A, B, leave_one_out=False).X)
     if where == "dump":
         assert real_dump is json.dump
+
+
+def _image_samples(seed: int, n: int = 12, sigma_px: float = 0.01):
+    """Samples whose T_C_T come from PnP on noisy image centres, as in the station."""
+    from vision.camera import PAPER_CAMERA
+    from vision.marker import DEFAULT_LAYOUT
+    from vision.pose import ellipse_centres, solve_pnp
+    from vision.synth import look_at_pose
+
+    rng = np.random.default_rng(seed)
+    A, B, O = [], [], []
+    for _ in range(n):
+        C = look_at_pose(
+            rng.uniform(0.27, 0.36),
+            math.radians(rng.uniform(15, 35)),
+            rng.uniform(0, 2 * np.pi),
+            rng.uniform(-0.8, 0.8),
+        )
+        px = ellipse_centres(C, PAPER_CAMERA.K, DEFAULT_LAYOUT) + rng.normal(0, sigma_px, (DEFAULT_LAYOUT.count, 2))
+        A.append(T_B_T @ np.linalg.inv(C) @ np.linalg.inv(X_TRUE))
+        B.append(solve_pnp(px, PAPER_CAMERA).T_C_T)
+        O.append(px)
+    return A, B, he.ImageObservations(np.array(O), PAPER_CAMERA)
+
+
+def test_reprojection_refinement_beats_pose_space_solutions():
+    pose_based, image_based = [], []
+    for seed in range(3):
+        A, B, obs = _image_samples(seed)
+        r1 = calibrate_hand_eye(A, B, leave_one_out=False)
+        r2 = calibrate_hand_eye(A, B, leave_one_out=False, observations=obs)
+        assert r2.method.startswith("reprojection(")
+        pose_based.append(pose_error(r1.X, X_TRUE)[0])
+        image_based.append(pose_error(r2.X, X_TRUE)[0])
+    assert np.mean(image_based) < 0.6 * np.mean(pose_based)
+    assert max(image_based) < 0.02  # mm
+
+
+def test_observations_must_match_the_samples():
+    A, B, obs = _image_samples(4, n=6)
+    with pytest.raises(he.InputError, match="observations.points_px"):
+        calibrate_hand_eye(A, B, observations=obs.subset(np.arange(5)))

@@ -21,7 +21,9 @@ fixed in B during the calibration. For a pair (i, j):
    (``T_B_T_i = T_B_E[i] X T_C_T[i]`` should be one pose), flags methods that disagree with the
    chosen one beyond a tolerance;
 4. refines the best one jointly with the marker pose Y = T_B_T (``Y ≈ T_B_E[i] X T_C_T[i]``,
-   least squares over rotation and translation) and keeps it if it scores better;
+   least squares over rotation and translation) and keeps it if it scores better; given the
+   image centres behind the samples (`ImageObservations`), refines X and Y once more on the
+   image residuals of all views, the maximum-likelihood estimate;
 5. reports the AX–XB residual over all pairs, the T_B_T scatter, and a leave-one-out check.
 
 Metres and radians inside; the report dictionaries and the file use mm and deg in keys ending in
@@ -44,12 +46,15 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from vision.camera import CameraModel
 from vision.exceptions import (
     CalibrationFileError,
     DegenerateMotion,
     InconsistentSamples,
     InputError,
 )
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+from vision.pose import _ellipse_centres_many
 
 METHODS: dict[str, int] = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,
@@ -261,6 +266,54 @@ def _refine(X0: np.ndarray, T_B_E: np.ndarray, T_C_T: np.ndarray) -> np.ndarray:
     return unpack(sol.x)[0]
 
 
+@dataclass(frozen=True)
+class ImageObservations:
+    """The measured marker centres behind each T_C_T sample, for the reprojection refinement.
+
+    Attributes:
+        points_px: (N, n, 2) centres in ideal (undistorted) pixels, sample by sample, ordered by
+            layout id (``Detection.centres_ideal_px``).
+        camera: the camera (K).
+        layout: the marker layout.
+    """
+
+    points_px: np.ndarray
+    camera: CameraModel
+    layout: MarkerLayout = DEFAULT_LAYOUT
+
+    def subset(self, keep: np.ndarray) -> ImageObservations:
+        return ImageObservations(self.points_px[keep], self.camera, self.layout)
+
+
+def _refine_reprojection(X0: np.ndarray, T_B_E: np.ndarray, T_C_T: np.ndarray, obs: ImageObservations) -> np.ndarray:
+    """Joint least squares of X and Y = T_B_T on the image residuals of every sample.
+
+    ``ellipse_centre(T_C_T_i = (T_B_E[i] X)⁻¹ Y) − measured_i`` over all circles of all views.
+    Unlike the pose-space fit this weights each direction by what the images really determine
+    (a single view fixes depth ~10x worse than the lateral position), which is the maximum-
+    likelihood estimate for pixel noise with exact robot poses.
+    """
+    Y0 = consistency(X0, T_B_E, T_C_T).T_B_T
+    K = obs.camera.K
+    target = obs.points_px.reshape(-1)
+
+    def unpack(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X = X0.copy()
+        X[:3, :3] = Rotation.from_rotvec(p[:3]).as_matrix() @ X0[:3, :3]
+        X[:3, 3] = X0[:3, 3] + p[3:6]
+        Y = Y0.copy()
+        Y[:3, :3] = Rotation.from_rotvec(p[6:9]).as_matrix() @ Y0[:3, :3]
+        Y[:3, 3] = Y0[:3, 3] + p[9:12]
+        return X, Y
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        X, Y = unpack(p)
+        return _ellipse_centres_many(_inv(T_B_E @ X) @ Y, K, obs.layout, 1.0).reshape(-1) - target
+
+    sol = least_squares(resid, np.zeros(12), method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return unpack(sol.x)[0]
+
+
 def _deviation(X1: np.ndarray, X2: np.ndarray) -> tuple[float, float]:
     d = _inv(X1) @ X2
     return float(_angle(d[:3, :3])), float(np.linalg.norm(X1[:3, 3] - X2[:3, 3]))
@@ -358,7 +411,7 @@ class HandEyeResult:
 
 
 def _solve(
-    T_B_E: np.ndarray, T_C_T: np.ndarray, *, refine: bool
+    T_B_E: np.ndarray, T_C_T: np.ndarray, *, refine: bool, obs: ImageObservations | None = None
 ) -> tuple[str, np.ndarray, dict[str, tuple[np.ndarray | None, Consistency | None]]]:
     raw: dict[str, tuple[np.ndarray | None, Consistency | None]] = {}
     for name in METHODS:
@@ -368,14 +421,22 @@ def _solve(
     if not ok:
         raise DegenerateMotion("no hand–eye method returned a finite solution")
     best = min(ok, key=lambda k: ok[k][1].score_m)  # type: ignore[union-attr]
-    X = ok[best][0]
+    X, score = ok[best][0], ok[best][1].score_m  # type: ignore[union-attr]
     name = best
     if refine:
         Xr = _refine(X, T_B_E, T_C_T)  # type: ignore[arg-type]
         cr = consistency(Xr, T_B_E, T_C_T)
         raw["refined"] = (Xr, cr)
-        if cr.score_m <= ok[best][1].score_m:  # type: ignore[union-attr]
+        if cr.score_m <= score:
             X, name = Xr, f"refined({best})"
+    if obs is not None:
+        Xi = _refine_reprojection(X, T_B_E, T_C_T, obs)  # type: ignore[arg-type]
+        ci = consistency(Xi, T_B_E, T_C_T)
+        raw["reprojection"] = (Xi, ci)
+        # Preferred (maximum likelihood), unless it contradicts the pose data grossly, which
+        # would mean the observations do not belong to these samples.
+        if ci.score_m <= 3.0 * score + 1e-6:
+            X, name = Xi, f"reprojection({best})"
     return name, X, raw  # type: ignore[return-value]
 
 
@@ -388,6 +449,7 @@ def calibrate_hand_eye(
     tolerance_m: float = 0.5e-3,
     max_angle_mismatch_rad: float = math.radians(1.0),
     leave_one_out: bool = True,
+    observations: ImageObservations | None = None,
 ) -> HandEyeResult:
     """Solve AX = XB with all five OpenCV methods, check, choose, refine and report.
 
@@ -399,6 +461,9 @@ def calibrate_hand_eye(
         max_angle_mismatch_rad: refuse samples whose robot and camera relative rotation angles
             differ more than this (wrong pairing or a target that moved).
         leave_one_out: run the leave-one-out check (N extra solves).
+        observations: the image centres behind each T_C_T; when given, X is finally refined on
+            the image residuals of all views (`ImageObservations`), which is more accurate than
+            any pose-space solution because it knows which pose directions the images fix well.
 
     Raises:
         DegenerateMotion: the pose set leaves X unobservable.
@@ -421,13 +486,15 @@ def calibrate_hand_eye(
             f"{math.degrees(mis[k]):.2f}° apart (limit "
             f"{math.degrees(max_angle_mismatch_rad):.1f}°)"
         )
-    name, X, raw = _solve(P, Q, refine=refine)
+    if observations is not None and observations.points_px.shape[:1] != (len(P),):
+        raise InputError(f"observations.points_px must hold {len(P)} views, got shape {observations.points_px.shape}")
+    name, X, raw = _solve(P, Q, refine=refine, obs=observations)
     methods = {}
     disagreeing = []
     for k, (Xk, ck) in raw.items():
         dr, dt = _deviation(X, Xk) if Xk is not None else (math.inf, math.inf)
         methods[k] = MethodResult(k, Xk, ck, dr, dt)
-        if k != "refined" and (dr > tolerance_rad or dt > tolerance_m):
+        if k in METHODS and (dr > tolerance_rad or dt > tolerance_m):
             disagreeing.append(k)
     n = len(P)
     loo = np.zeros((4, n))
@@ -435,7 +502,12 @@ def calibrate_hand_eye(
         for k in range(n):
             keep = np.arange(n) != k
             try:
-                _, Xk, _ = _solve(P[keep], Q[keep], refine=name.startswith("refined"))
+                _, Xk, _ = _solve(
+                    P[keep],
+                    Q[keep],
+                    refine=name.startswith("refined"),
+                    obs=observations.subset(keep) if name.startswith("reprojection") else None,
+                )
             except DegenerateMotion:
                 loo[:, k] = np.inf
                 continue
