@@ -310,6 +310,45 @@ def print_table_v(t: TableV) -> None:
     )
 
 
+def summarise(results: Sequence[CaseResult], table_v: TableV, calibration) -> dict[str, object]:
+    """Headline figures: worst after-compensation errors, baseline ratios, hand–eye error.
+
+    The hand–eye error is scored against the simulator's true mounting, here and only here.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from robot.camera_mount import T_E_C_MOUNT
+
+    def worst(rs: Sequence[CaseResult]) -> dict[str, float]:
+        after = np.array([h.after_mm for r in rs for h in r.score.holes])
+        return {
+            "max_after_mm": [float(v) for v in after.max(axis=0)] if len(after) else None,
+            "max_orientation_after_deg": max((r.score.orientation_after_deg for r in rs), default=None),
+        }
+
+    ours = [float(np.linalg.norm(h.after_mm)) for r in results for h in r.score.holes if r.baseline]
+    base = [float(np.linalg.norm(h.after_mm)) for r in results if r.baseline for h in r.baseline.holes]
+    X = calibration.X
+    out: dict[str, object] = {
+        "noise_0": worst([r for r in results if r.scenario.camera.noise_sigma == 0]),
+        "noisy": worst([r for r in results if r.scenario.camera.noise_sigma > 0]),
+        "baseline_ratio_holes": (float(np.mean(base) / np.mean(ours)) if ours and base else None),
+        "hand_eye_error_mm": float(np.linalg.norm(X[:3, 3] - T_E_C_MOUNT[:3, 3]) * 1e3),
+        "hand_eye_error_deg": float(np.degrees(Rotation.from_matrix(X[:3, :3].T @ T_E_C_MOUNT[:3, :3]).magnitude())),
+    }
+    if table_v.baseline_mean_error_mm:
+        out["baseline_ratio_table_v"] = float(
+            np.linalg.norm(table_v.baseline_mean_error_mm) / np.linalg.norm(table_v.mean_error_mm)
+        )
+    return out
+
+
+def print_summary(summary: dict[str, object]) -> None:
+    print("\n== Summary (scored against the simulator's truth)")
+    for key, value in summary.items():
+        print(f"   {key}: {value}")
+
+
 def run_experiments(
     scenarios: Sequence[str] = (), json_path: str | None = None, seed: int = 0, quick: bool = False
 ) -> dict[str, object]:
@@ -338,7 +377,10 @@ def run_experiments(
     log(f"[experiments] Table V: {table_scenario.views.count} perspectives ...")
     table_v = run_table_v(table_scenario, X, seed)
     print_table_v(table_v)
+    summary = summarise(results, table_v, calibration)
+    print_summary(summary)
     out = {
+        "summary": summary,
         "seed": seed,
         "quick": quick,
         "calibration": calibration.as_dict(),
