@@ -23,7 +23,12 @@ if TYPE_CHECKING:
 
 HELP_PATH = Path(__file__).resolve().parent.parent / "static" / "help.html"
 
-JOG_STEPS = {"1 mm / 0.5°": (0.001, 0.5), "5 mm / 2°": (0.005, 2.0), "20 mm / 5°": (0.020, 5.0)}
+JOG_STEPS = {
+    "1 mm / 0.5°": (0.001, 0.5),
+    "5 mm / 2°": (0.005, 2.0),
+    "20 mm / 5°": (0.020, 5.0),
+    "50 mm / 10°": (0.050, 10.0),
+}
 """Jog increment choices: (translation in m, rotation in degrees) per click."""
 
 TRANSLATE_BUTTONS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")

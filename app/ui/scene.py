@@ -69,6 +69,15 @@ class SceneView:
         self._server = server
         scene = server.scene
         scene.set_up_direction("+z")
+        # Software WebGL (SwiftShader in headless Chromium, or a laptop without a GPU) spends most of
+        # a frame on shadow maps and the HDRI environment; without them a frame is ~10x cheaper, and
+        # the browser renders a frame per incoming message (viser drains messages in its frame loop),
+        # so this is what keeps the camera panel at its rate.
+        scene.configure_default_lights(True, cast_shadow=False)
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere(
+            "/lights/sky", sky_color=(235, 240, 255), ground_color=(90, 85, 80), intensity=1.2, position=(0.0, 0.0, 1.0)
+        )
         scene.add_grid("/world/floor", width=14.0, height=6.0, cell_size=0.5, position=(3.75, 1.0, 0.0))
         self._build_track(scene)
         self._build_workpiece(scene)
@@ -89,6 +98,7 @@ class SceneView:
         )
         self._paths: dict[str, viser.SceneNodeHandle] = {}
         self._station_drawn = -1
+        self._drawn_key: tuple | None = None
         self.gizmo = scene.add_transform_controls(
             "/world/gizmo", scale=0.2, disable_sliders=True, visible=False, depth_test=False
         )
@@ -142,7 +152,15 @@ class SceneView:
     # ------------------------------------------------------------------ moving parts
 
     def update_robot(self, drawing: RobotDrawing, station: int) -> None:
-        """Move the robot, carriage, frustum and the B/E/C frames (call at the UI tick rate)."""
+        """Move the robot, carriage, frustum and the B/E/C frames (call at the UI tick rate).
+
+        Sends nothing when the pose is unchanged: the browser renders on demand, so an idle robot
+        costs it no frames.
+        """
+        key = (station, drawing.T_W_B.tobytes(), drawing.T_B_E.tobytes())
+        if key == self._drawn_key:
+            return
+        self._drawn_key = key
         T_W_E = drawing.T_W_B @ drawing.T_B_E
         T_W_C = T_W_E @ drawing.T_E_C
         with self._server.atomic():
