@@ -32,17 +32,20 @@ T_E_C_DESIGN.setflags(write=False)
 def plan_views(poses: int, seed: int) -> list[tuple[float, float, float]]:
     """(distance m, tilt rad, azimuth rad) of ``poses`` calibration views of the primary datum.
 
-    Tilts of 18–35° toward azimuths spread over a half circle (the half away from the plate's
-    second datum) and distances of 0.25–0.32 m; a seeded shuffle of an even spread. Close, tilted
-    views pin the marker's out-of-plane rotation best (measured: 0.0007° at 0.25 m/20°
-    against 0.013° at 0.42 m/6°), and X inherits that error.
+    Pairs of views share an azimuth and differ in tilt (12–18° and 30–36°), so their relative
+    rotation turns about an axis in the plate; the azimuths spread over the half circle away from
+    the plate's second datum, so those axes point in different directions (views at one tilt all
+    around would rotate mostly about the plate normal: one axis, a degenerate set). Distances of
+    0.25–0.32 m: close, tilted views pin the marker's out-of-plane rotation best (measured:
+    0.0007° at 0.25 m/20° against 0.013° at 0.42 m/6°), and X inherits that error.
     """
     if not 4 <= poses <= 30:
         raise ValueError(f"poses: expected 4..30, got {poses}")
     rng = np.random.default_rng(seed)
-    azimuths = np.linspace(0.55 * math.pi, 1.45 * math.pi, poses)
-    tilts = np.radians(np.linspace(18.0, 35.0, poses))
-    rng.shuffle(tilts)
+    pairs = (poses + 1) // 2
+    azimuths = np.repeat(np.linspace(0.55 * math.pi, 1.45 * math.pi, pairs), 2)[:poses]
+    low, high = rng.uniform(12.0, 18.0, pairs), rng.uniform(30.0, 36.0, pairs)
+    tilts = np.radians(np.column_stack([low, high]).ravel()[:poses])
     distances = rng.uniform(0.25, 0.32, poses)
     return [(float(d), float(t), float(a)) for d, t, a in zip(distances, tilts, azimuths, strict=True)]
 

@@ -195,11 +195,11 @@ class TableV:
         }
 
 
-TABLE_V_MIN_TILT_DEG = 15.0
+TABLE_V_MIN_TILT_DEG = 20.0
 """Smallest tilt of a Table V perspective: nearer square-on, a planar target's out-of-plane
 rotation is poorly pinned (measured: 0.013° at 6° and 0.42 m against 0.002° at 30° and 0.30 m)."""
 
-TABLE_V_VIEWS = ViewOptions(count=10, distance_m=(0.25, 0.35), max_tilt_deg=35.0)
+TABLE_V_VIEWS = ViewOptions(count=10, distance_m=(0.25, 0.32), max_tilt_deg=35.0)
 """The default Table V perspectives: inside the app's measuring envelope (Auto-align's range)."""
 
 
