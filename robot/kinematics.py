@@ -31,6 +31,23 @@ from robot.errors import UnreachableError
 from robot.params import TriMuleParams, default_params
 
 ACTUATED_NAMES = ("rho1", "rho2", "rho3", "A", "C")
+
+MECHANISM_JOINT_ORDER: tuple[str, ...] = (
+    "theta1",
+    "theta2",
+    "l",
+    "C",
+    "A",
+    "phi1",
+    "rho1",
+    "phi2",
+    "rho2",
+    "ups_alpha",
+    "ups_beta",
+    "rho3",
+)
+"""Every joint of the drawn mechanism (MJCF and URDF), tree order: swing, limb 3, wrist, the RPR
+limbs, the UPS limb. Each name is the `JointState` field of the same name."""
 _WRIST_EPS = 1e-9  # |sin A| below this: the C axis is undetermined (wrist singularity)
 
 

@@ -33,22 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.kinematics import MECHANISM_JOINT_ORDER
 from robot.params import TriMuleParams, default_params
 
-JOINT_ORDER = (
-    "theta1",
-    "theta2",
-    "l",
-    "C",
-    "A",
-    "phi1",
-    "rho1",
-    "phi2",
-    "rho2",
-    "ups_alpha",
-    "ups_beta",
-    "rho3",
-)
+JOINT_ORDER = MECHANISM_JOINT_ORDER
 """Names of the MJCF joints; each is the `robot.kinematics.JointState` field of the same name."""
 
 CONNECT_PAIRS = (("rA1", "pA1"), ("rA2", "pA2"), ("rS", "pS"))

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robot.kinematics import JointState
+from robot.kinematics import MECHANISM_JOINT_ORDER, JointState
 
 if TYPE_CHECKING:
     import yourdfpy
@@ -45,20 +45,7 @@ ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 ROBOT_URDF_PATH = ASSETS_DIR / "trimule.urdf"
 TRACK_URDF_PATH = ASSETS_DIR / "track.urdf"
 
-URDF_JOINT_NAMES: tuple[str, ...] = (
-    "theta1",
-    "theta2",
-    "l",
-    "C",
-    "A",
-    "phi1",
-    "rho1",
-    "phi2",
-    "rho2",
-    "ups_alpha",
-    "ups_beta",
-    "rho3",
-)
+URDF_JOINT_NAMES: tuple[str, ...] = MECHANISM_JOINT_ORDER
 """The URDF's movable joints in file order, which is ``yourdfpy.URDF.actuated_joint_names``.
 Each is the name of a `JointState` field (m for prismatic, rad for revolute)."""
 
