@@ -243,18 +243,20 @@ def _solve_cv(method: str, T_B_E: np.ndarray, T_C_T: np.ndarray) -> np.ndarray |
     return X
 
 
+def _perturbed(T0: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``T0`` turned by the rotation vector ``p[:3]`` (left, in the parent frame) and shifted by ``p[3:6]``."""
+    T = T0.copy()
+    T[:3, :3] = Rotation.from_rotvec(p[:3]).as_matrix() @ T0[:3, :3]
+    T[:3, 3] = T0[:3, 3] + p[3:6]
+    return T
+
+
 def _refine(X0: np.ndarray, T_B_E: np.ndarray, T_C_T: np.ndarray) -> np.ndarray:
     """Joint least squares of X and Y = T_B_T on ``Y⁻¹ T_B_E[i] X T_C_T[i] = I``."""
     Y0 = consistency(X0, T_B_E, T_C_T).T_B_T
 
     def unpack(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X = X0.copy()
-        X[:3, :3] = Rotation.from_rotvec(p[:3]).as_matrix() @ X0[:3, :3]
-        X[:3, 3] = X0[:3, 3] + p[3:6]
-        Y = Y0.copy()
-        Y[:3, :3] = Rotation.from_rotvec(p[6:9]).as_matrix() @ Y0[:3, :3]
-        Y[:3, 3] = Y0[:3, 3] + p[9:12]
-        return X, Y
+        return _perturbed(X0, p[:6]), _perturbed(Y0, p[6:12])
 
     def resid(p: np.ndarray) -> np.ndarray:
         X, Y = unpack(p)
@@ -298,13 +300,7 @@ def _refine_reprojection(X0: np.ndarray, T_B_E: np.ndarray, T_C_T: np.ndarray, o
     target = obs.points_px.reshape(-1)
 
     def unpack(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X = X0.copy()
-        X[:3, :3] = Rotation.from_rotvec(p[:3]).as_matrix() @ X0[:3, :3]
-        X[:3, 3] = X0[:3, 3] + p[3:6]
-        Y = Y0.copy()
-        Y[:3, :3] = Rotation.from_rotvec(p[6:9]).as_matrix() @ Y0[:3, :3]
-        Y[:3, 3] = Y0[:3, 3] + p[9:12]
-        return X, Y
+        return _perturbed(X0, p[:6]), _perturbed(Y0, p[6:12])
 
     def resid(p: np.ndarray) -> np.ndarray:
         X, Y = unpack(p)
