@@ -73,11 +73,11 @@ class SceneView:
         # a frame on shadow maps and the HDRI environment; without them a frame is ~10x cheaper, and
         # the browser renders a frame per incoming message (viser drains messages in its frame loop),
         # so this is what keeps the camera panel at its rate.
-        scene.configure_default_lights(True, cast_shadow=False)
+        scene.configure_default_lights(False, cast_shadow=False)
         scene.configure_environment_map(None)
-        scene.add_light_hemisphere(
-            "/lights/sky", sky_color=(235, 240, 255), ground_color=(90, 85, 80), intensity=1.2, position=(0.0, 0.0, 1.0)
-        )
+        scene.add_light_ambient("/lights/ambient", intensity=0.9)
+        scene.add_light_directional("/lights/key", intensity=2.2, position=(-3.0, -5.0, 7.0))
+        scene.add_light_directional("/lights/fill", intensity=1.0, position=(5.0, 4.0, 4.0))
         scene.add_grid("/world/floor", width=14.0, height=6.0, cell_size=0.5, position=(3.75, 1.0, 0.0))
         self._build_track(scene)
         self._build_workpiece(scene)
