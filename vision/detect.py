@@ -5,6 +5,9 @@ Pipeline for one grey image:
 1. *Blob detection* as in the paper's V-Rep filter chain (invert, edge + blob): Otsu threshold,
    then ``findContours(RETR_CCOMP)``; the marker's circles are the dark *holes* inside a bright
    component (the white plate), so dark things outside the plate never become candidates.
+   Each hole keeps the id of that component: with several markers in view (each steel plate
+   carries two), the circles are grouped by paper and every group is judged on its own
+   (`detect_marker`), so the circles of two markers are never mixed.
 2. *Edge* check: an ellipse is fitted to each hole's edge (``fitEllipseDirect`` on the contour,
    4x faster than ``fitEllipse`` with the same use here). The
    contour's radial deviation from that ellipse flags occluded or merged circles.
@@ -98,6 +101,8 @@ class DetectionQuality:
         max_edge_deviation_px: largest contour-to-ellipse deviation.
         homography_rms_px: rms of centres to the best-fit homography (eccentricity + noise).
         centroid_edge_rms_px: rms difference between centroid and edge-ellipse centres.
+        other_markers: other markers (whole or partly seen) in the image besides the measured
+            one: other bright regions holding at least 4 circle-like blobs.
     """
 
     circles_found: int
@@ -109,6 +114,7 @@ class DetectionQuality:
     max_edge_deviation_px: float
     homography_rms_px: float
     centroid_edge_rms_px: float
+    other_markers: int = 0
 
     def as_dict(self) -> dict[str, float | int]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -138,13 +144,28 @@ class Detection:
 
 
 @dataclass(frozen=True)
-class _Candidate:
-    centre: np.ndarray  # edge-ellipse centre (u, v)
-    axes: tuple[float, float]  # semi-major, semi-minor
-    angle: float  # rad
-    area: float  # contour area px²
-    deviation: float  # max radial deviation from the ellipse, px
-    bbox: tuple[int, int, int, int]  # x, y, w, h of the contour
+class _Candidates:
+    """Dark holes inside bright components, as arrays (one row per blob)."""
+
+    ell: np.ndarray  # (M, 5) edge ellipses: u, v, semi-major, semi-minor (px), angle (rad)
+    area: np.ndarray  # (M,) contour area px²
+    deviation: np.ndarray  # (M,) max radial deviation of the contour from its ellipse, px
+    bbox: np.ndarray  # (M, 4) int: x0, y0, x1, y1 (inclusive) of the contour
+    region: np.ndarray  # (M,) id of the bright component (the white plate) around the hole
+
+    def __len__(self) -> int:
+        return len(self.area)
+
+    def take(self, sel: np.ndarray) -> _Candidates:
+        return _Candidates(self.ell[sel], self.area[sel], self.deviation[sel], self.bbox[sel], self.region[sel])
+
+    def near_border(self, w: int, h: int, margin: float) -> np.ndarray:
+        """(M,) blobs whose bounding box comes closer than ``margin`` px to the image border."""
+        b = self.bbox
+        return (b[:, 0] < margin) | (b[:, 1] < margin) | (b[:, 2] + 1 > w - margin) | (b[:, 3] + 1 > h - margin)
+
+
+_NO_CANDIDATES = _Candidates(np.zeros((0, 5)), np.zeros(0), np.zeros(0), np.zeros((0, 4), int), np.zeros(0, int))
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -179,39 +200,49 @@ def _ellipse_deviations(pts: np.ndarray, owner: np.ndarray, ell: np.ndarray) -> 
     return out
 
 
-def _candidates(grey: np.ndarray) -> list[_Candidate]:
+def _candidates(grey: np.ndarray) -> _Candidates:
     _, binary = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if hierarchy is None:
-        return []
-    kept, ells, areas = [], [], []
-    for cnt, h in zip(contours, hierarchy[0], strict=True):
-        if h[3] < 0 or len(cnt) < 12:  # outer boundaries, and holes too small to measure
-            continue
-        area = cv2.contourArea(cnt)
-        if area < 12.0:
-            continue
-        (u, v), (d1, d2), ang = cv2.fitEllipseDirect(cnt)
+        return _NO_CANDIDATES
+    parent = hierarchy[0][:, 3]
+    # Holes (a parent: the bright component they sit in) long enough to measure.
+    lens = np.fromiter(map(len, contours), dtype=np.intp, count=len(contours))
+    idx = np.flatnonzero((parent >= 0) & (lens >= 12))
+    if idx.size == 0:
+        return _NO_CANDIDATES
+    pts = np.concatenate([contours[i] for i in idx]).reshape(-1, 2)
+    n_pts = lens[idx]
+    start = np.concatenate([[0], np.cumsum(n_pts)[:-1]])
+    # Shoelace areas and bounding boxes of all contours at once.
+    nxt = np.arange(1, len(pts) + 1)
+    nxt[start + n_pts - 1] = start
+    x, y = pts[:, 0].astype(float), pts[:, 1].astype(float)
+    area = 0.5 * np.abs(np.add.reduceat(x * y[nxt] - x[nxt] * y, start))
+    bbox = np.column_stack(
+        [
+            np.minimum.reduceat(pts[:, 0], start),
+            np.minimum.reduceat(pts[:, 1], start),
+            np.maximum.reduceat(pts[:, 0], start),
+            np.maximum.reduceat(pts[:, 1], start),
+        ]
+    )
+    ells = np.full((idx.size, 5), np.nan)
+    for k in np.flatnonzero(area >= 12.0):
+        (u, v), (d1, d2), ang = cv2.fitEllipseDirect(contours[idx[k]])
         # OpenCV returns full axes and the angle of the first axis in degrees.
         if d1 >= d2:
-            a, b, theta = d1 / 2, d2 / 2, math.radians(ang)
+            ells[k] = (u, v, d1 / 2, d2 / 2, math.radians(ang))
         else:
-            a, b, theta = d2 / 2, d1 / 2, math.radians(ang + 90.0)
-        if not (np.isfinite(a) and np.isfinite(b)) or b <= 0:
-            continue
-        kept.append(cnt)
-        ells.append((u, v, a, b, theta))
-        areas.append(area)
-    if not kept:
-        return []
-    ell = np.array(ells)
-    pts = np.concatenate([c.reshape(-1, 2) for c in kept]).astype(float)
-    owner = np.repeat(np.arange(len(kept)), [len(c) for c in kept])
-    dev = _ellipse_deviations(pts, owner, ell)
-    return [
-        _Candidate(e[:2].copy(), (float(e[2]), float(e[3])), float(e[4]), ar, float(dv), cv2.boundingRect(c))
-        for e, ar, dv, c in zip(ell, areas, dev, kept, strict=True)
-    ]
+            ells[k] = (u, v, d2 / 2, d1 / 2, math.radians(ang + 90.0))
+    keep = np.isfinite(ells).all(axis=1) & (ells[:, 3] > 0)
+    if not keep.any():
+        return _NO_CANDIDATES
+    owner = np.repeat(np.arange(idx.size), n_pts)
+    on = keep[owner]
+    remap = np.cumsum(keep) - 1
+    dev = _ellipse_deviations(pts[on].astype(float), remap[owner[on]], ells[keep])
+    return _Candidates(ells[keep], area[keep], dev, bbox[keep], parent[idx[keep]].astype(np.intp))
 
 
 @lru_cache(maxsize=64)
@@ -429,14 +460,26 @@ def detect_marker(
     camera: CameraModel,
     layout: MarkerLayout = DEFAULT_LAYOUT,
     config: DetectorConfig | None = None,
+    *,
+    expected_px: tuple[float, float] | None = None,
 ) -> Detection:
     """Find, identify and measure every circle of the marker in one image.
+
+    Several markers may be in view (each plate carries two): the circles are grouped by the
+    bright component (the white paper) they sit in, and each group is judged on its own, so
+    circles of two markers are never mixed. A group is *complete* when all its circles are
+    found, well shaped and clear of the image border. With one complete group that one is
+    measured; with several, the one whose circles' mean is nearest ``expected_px``; the number
+    of other markers seen is ``quality.other_markers``. Without a complete group the group with
+    the most circles is judged as a single marker would be (``partial``, ``occluded``, ...).
 
     Args:
         image: uint8 (H, W) grey or (H, W, 3) RGB, as produced by ``camera``.
         camera: the camera (its distortion is removed from the measured centres).
         layout: the marker layout.
         config: acceptance limits.
+        expected_px: (u, v) pixel where the wanted marker is expected, to choose among several
+            complete markers; default the image centre.
 
     Returns:
         The detection, circles ordered by layout id.
@@ -452,29 +495,64 @@ def detect_marker(
         raise InputError(f"image is {w} x {h}, camera is {camera.width} x {camera.height}")
     cands = _candidates(grey)
     n = layout.count
-    if not cands:
+    if not len(cands):
         raise RefusedView("no_marker", "no dark circles inside a bright area")
     # Keep blobs of marker size: the ordinary circles dominate the median area.
-    areas = np.array([c.area for c in cands])
-    med = float(np.median(areas))
-    sized = [c for c in cands if 0.2 * med <= c.area <= 5.0 * med]
-
-    def near_border(c: _Candidate) -> bool:
-        x, y, bw, bh = c.bbox
-        m = cfg.border_margin_px + cfg.roi_grow_px + 3.0
-        return x < m or y < m or x + bw > w - m or y + bh > h - m
-
-    if len(sized) > n or any(near_border(c) for c in sized):
+    med = float(np.median(cands.area))
+    sized = cands.take((cands.area >= 0.2 * med) & (cands.area <= 5.0 * med))
+    margin = cfg.border_margin_px + cfg.roi_grow_px + 3.0
+    if len(sized) > n or sized.near_border(w, h, margin).any():
         # Dark blobs that are not the marker's (drilled holes, screws on the grey workpiece
         # around the paper) sit on a darker background than the printed circles: keep the
         # blobs whose surroundings are as bright as the majority's (the marker's white).
-        level = _surround_level(grey, np.array([[*c.centre, *c.axes, c.angle] for c in sized]))
-        sized = [c for c, lv in zip(sized, level, strict=True) if lv >= cfg.min_surround_fraction * np.median(level)]
-    good = [c for c in sized if c.deviation <= cfg.max_edge_deviation_px]
-    bad = [c for c in sized if c.deviation > cfg.max_edge_deviation_px]
+        level = _surround_level(grey, sized.ell)
+        sized = sized.take(level >= cfg.min_surround_fraction * np.median(level))
+    regions, counts = np.unique(sized.region, return_counts=True)
+    if len(regions) <= 1:
+        return _measure_group(grey, camera, layout, cfg, sized, 0)
+    groups = [sized.take(sized.region == r) for r in regions]
+    hint = np.array(expected_px if expected_px is not None else ((w - 1) / 2, (h - 1) / 2), dtype=float)
+    dist = np.array([np.linalg.norm(g.ell[:, :2].mean(axis=0) - hint) for g in groups])
+    complete = []
+    for k, g in enumerate(groups):
+        good = g.deviation <= cfg.max_edge_deviation_px
+        if np.count_nonzero(good) == n and not g.take(good).near_border(w, h, margin).any():
+            complete.append(k)
+    # Other markers: other groups with at least a quadrilateral of circle-like blobs.
+    markers = counts >= 4
 
-    semi_minor = np.array([c.axes[1] for c in good]) if good else np.zeros(1)
-    axis_ratio = np.array([c.axes[1] / c.axes[0] for c in good]) if good else np.ones(1)
+    def others(k: int) -> int:
+        return int(np.count_nonzero(markers)) - int(markers[k])
+
+    if not complete:  # judge the fullest group (nearest the hint on ties) like a single marker
+        k = min(range(len(groups)), key=lambda i: (-counts[i], dist[i]))
+        return _measure_group(grey, camera, layout, cfg, groups[k], others(k))
+    first: RefusedView | None = None
+    for k in sorted(complete, key=lambda i: dist[i]):
+        try:
+            return _measure_group(grey, camera, layout, cfg, groups[k], others(k))
+        except RefusedView as exc:
+            first = first or exc
+    assert first is not None
+    raise first
+
+
+def _measure_group(
+    grey: np.ndarray,
+    camera: CameraModel,
+    layout: MarkerLayout,
+    cfg: DetectorConfig,
+    sized: _Candidates,
+    other_markers: int,
+) -> Detection:
+    """Judge, identify and measure the circles of one marker (one group of candidates)."""
+    h, w = grey.shape
+    n = layout.count
+    margin = cfg.border_margin_px + cfg.roi_grow_px + 3.0
+    is_good = sized.deviation <= cfg.max_edge_deviation_px
+    good, bad = sized.take(is_good), sized.take(~is_good)
+    semi_minor = good.ell[:, 3] if len(good) else np.zeros(1)
+    axis_ratio = good.ell[:, 3] / good.ell[:, 2] if len(good) else np.ones(1)
     # Size and tilt first: tiny or grazing views also lose circles, and "move closer" or
     # "view more square-on" is the useful advice then.
     if len(good) >= n // 2 and np.median(semi_minor) < cfg.min_semi_minor_px:
@@ -490,15 +568,14 @@ def detect_marker(
             f"circles are foreshortened to {np.median(axis_ratio):.2f} (≈{tilt:.0f}° tilt, "
             f"limit {math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
         )
-    if len(good) != n or any(near_border(c) for c in good):
-        if any(near_border(c) for c in sized) or len(good) < n and _plate_touches_border(grey):
+    if len(good) != n or good.near_border(w, h, margin).any():
+        if sized.near_border(w, h, margin).any() or len(good) < n and _plate_touches_border(grey):
             raise RefusedView("partial", f"found {len(good)} of {n} circles; the marker is cut by the frame")
-        if bad:
-            worst = max(c.deviation for c in bad)
+        if len(bad):
             raise RefusedView(
                 "occluded",
                 f"found {len(good)} of {n} circles; {len(bad)} misshapen (edge deviates "
-                f"{worst:.1f} px from an ellipse)",
+                f"{bad.deviation.max():.1f} px from an ellipse)",
             )
         if len(good) > n:
             raise RefusedView(
@@ -520,14 +597,13 @@ def detect_marker(
             f"{math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
         )
     order, h_rms, quad_area = identify(
-        np.array([c.centre for c in good]),
-        np.array([c.area for c in good]),
+        good.ell[:, :2],
+        good.area,
         layout,
         anchor_ratio=cfg.anchor_ratio,
         max_homography_rms_px=cfg.max_homography_rms_px,
     )
-    ordered = [good[i] for i in order]
-    ellipses = np.array([[*c.centre, *c.axes, c.angle] for c in ordered])
+    ellipses = good.ell[order]
     centres, blur, gap = _grey_centroids(grey, ellipses, cfg.roi_grow_px)
     if not np.all(np.isfinite(blur)):
         k = int(np.argmax(~np.isfinite(blur)))
@@ -549,9 +625,10 @@ def detect_marker(
         min_semi_minor_px=float(semi_minor.min()),
         min_axis_ratio=float(axis_ratio.min()),
         blur_sigma_px=blur_med,
-        max_edge_deviation_px=float(max(c.deviation for c in good)),
+        max_edge_deviation_px=float(good.deviation.max()),
         homography_rms_px=h_rms,
         centroid_edge_rms_px=float(np.sqrt(np.mean(np.sum((centres - edge) ** 2, axis=1)))),
+        other_markers=other_markers,
     )
     for a in (centres, ideal, edge, ellipses):
         a.setflags(write=False)

@@ -489,6 +489,7 @@ def measure_marker(
     limits: PoseLimits | None = None,
     correct_eccentricity: bool = True,
     pixel_sigma: float | None = None,
+    expected_px: tuple[float, float] | None = None,
 ) -> Measurement:
     """Detect, estimate and check: the one call for an image (raises `RefusedView`).
 
@@ -500,8 +501,10 @@ def measure_marker(
         layout, detector, limits: marker layout and acceptance limits.
         correct_eccentricity: PnP only.
         pixel_sigma: PnP only, a-priori centre sigma for the covariance.
+        expected_px: (u, v) pixel near which the wanted marker is expected when several whole
+            markers are in view (`detect_marker`); default the image centre.
     """
-    det = detect_marker(image, camera, layout, detector)
+    det = detect_marker(image, camera, layout, detector, expected_px=expected_px)
     if method == "pnp":
         est = solve_pnp(
             det.centres_ideal_px,

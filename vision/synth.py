@@ -8,6 +8,7 @@ centres at every resolution, so a high-resolution pixel U maps to output u = (U 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import lru_cache
 
 import cv2
@@ -98,3 +99,35 @@ def look_at_pose(
     T[:3, :3] = R_C_T
     T[:3, 3] = t
     return T
+
+
+def render_markers_view(
+    T_C_Ts: Sequence[np.ndarray],
+    camera: CameraModel,
+    *,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    supersample: int = 4,
+    texture_m_per_px: float = 1e-4,
+    background: int = 70,
+) -> np.ndarray:
+    """Like `render_marker_view`, with several (non-overlapping) markers in one image.
+
+    Each marker's plate is warped onto the same background; markers are drawn in the given
+    order (a later one covers an earlier one where they overlap).
+    """
+    s = int(supersample)
+    if s < 1:
+        raise InputError(f"supersample must be >= 1, got {supersample}")
+    tex = _texture(layout, float(texture_m_per_px))
+    S = np.array([[s, 0.0, (s - 1) / 2], [0.0, s, (s - 1) / 2], [0.0, 0.0, 1.0]])
+    hi = np.full((camera.height * s, camera.width * s), int(background), dtype=np.uint8)
+    for T_C_T in T_C_Ts:
+        if T_C_T[2, 3] <= 0:
+            raise InputError("render_markers_view: every marker origin must be in front (z_C > 0)")
+        H = S @ plane_homography(camera.K, T_C_T) @ tex.pixel_to_marker
+        cv2.warpPerspective(
+            tex.image, H, (hi.shape[1], hi.shape[0]), dst=hi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT
+        )
+    if s == 1:
+        return hi
+    return cv2.resize(hi, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
