@@ -24,6 +24,8 @@ pytestmark = pytest.mark.browser
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 TIMEOUT_MS = 20_000
+VIEWPORT = (1100, 760)
+"""Small enough that software WebGL keeps the page responsive, big enough for the panel."""
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +47,7 @@ def cal_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return calibration_file(tmp_path_factory)
 
 
-def start_app(calibration: Path | None, station: int = 1):
+def start_app(calibration: Path | None, station: int = 1, token: str | None = None):
     """The app on a free loopback port: `Session` at ``station`` (datum out of view), case c."""
     from app.session import Session
     from app.station import Scenario
@@ -54,7 +56,7 @@ def start_app(calibration: Path | None, station: int = 1):
 
     sc = Scenario(name="case-c", station=station, seed=7, deviation=PAPER_CASES["case-c"])
     session = Session(sc, calibration_path=calibration, spacemouse=False)
-    return AppServer(session, host="127.0.0.1", port=0)
+    return AppServer(session, host="127.0.0.1", port=0, token=token)
 
 
 @pytest.fixture
@@ -120,7 +122,7 @@ def take_control_and_enable(page) -> None:
 
 def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibration) -> None:
     app = app_with_calibration
-    with chromium_context(playwright_instance) as context:
+    with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
         page = open_page(context, app)
         take_control_and_enable(page)
         assert guidance(page).startswith("Marker not in view")  # station 1: the datum starts outside
@@ -149,7 +151,7 @@ def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibrati
 
 def test_only_the_control_holder_moves_the_robot(playwright_instance, app_with_calibration) -> None:
     app = app_with_calibration
-    with chromium_context(playwright_instance) as context:
+    with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
         a = open_page(context, app)
         b = open_page(context, app)
         take_control_and_enable(a)
@@ -185,7 +187,7 @@ def test_failing_steps_show_the_message_and_the_next_step_works(playwright_insta
     later_cal = tmp_path / "calibration.json"  # not there yet: the app starts uncalibrated
     app = start_app(later_cal)
     try:
-        with chromium_context(playwright_instance) as context:
+        with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
             page = open_page(context, app)
             take_control_and_enable(page)
             # Marker not in view: Capture is refused, nothing captured.
@@ -218,5 +220,24 @@ def test_failing_steps_show_the_message_and_the_next_step_works(playwright_insta
             wait_text(page, r"^Captured: 20/20 circles")
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "ui_failing_steps.png"))
+    finally:
+        app.stop()
+
+
+def test_token_gate_admits_only_with_the_token(playwright_instance) -> None:
+    app = start_app(None, station=0, token="s3cret-token")  # as when bound beyond loopback
+    try:
+        with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
+            page = context.new_page()
+            page.set_default_timeout(TIMEOUT_MS)
+            page.goto(app.url)
+            wait_text(page, r"Access token required")
+            page.locator("input.mantine-TextInput-input").last.fill("guess")
+            page.get_by_role("button", name="Enter").click()
+            wait_text(page, r"Wrong token")
+            assert page.get_by_role("button", name="Take control").count() == 0
+            page.locator("input.mantine-TextInput-input").last.fill("s3cret-token")
+            page.get_by_role("button", name="Enter").click()
+            page.get_by_role("button", name="Take control").wait_for()
     finally:
         app.stop()

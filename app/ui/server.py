@@ -170,7 +170,7 @@ class AppServer:
                 next_t = time.perf_counter()
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None) -> None:
+def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None, log: str | None = None) -> None:
     """Run the browser app until Ctrl-C (the `trimule serve` command).
 
     Args:
@@ -178,10 +178,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None
             browser must type before it gets a panel.
         port: TCP port (viser moves to the next free one if it is taken; the printed URL is right).
         scenario: a scenario TOML; None starts the embedded default scene.
+        log: optional session log (JSON, rewritten atomically after every step).
     """
     from app.session import Session
 
-    session = Session(scenario=Path(scenario) if scenario else None)
+    session = Session(scenario=Path(scenario) if scenario else None, log_path=log)
     app = AppServer(session, host=host, port=port)
     print(f"trimule-vision is up: {app.url}", flush=True)
     if app.gate.required:
