@@ -80,7 +80,11 @@ def aim_and_measure(
             )
             station.set_joints(plan.joints)
             capture, truth = station.capture_with_truth()
-            return View(capture, truth, measure_datum(capture, X, station=station.station, datum=datum))
+            return View(
+                capture,
+                truth,
+                measure_datum(capture, X, station=station.station, datum=datum, T_B_T_expected=T_B_T_guess),
+            )
         except (RefusedView, UnreachableError) as exc:
             error = exc
     assert error is not None

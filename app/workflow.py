@@ -82,14 +82,37 @@ def measure_datum(
     datum: int = 0,
     method: str = "pnp",
     layout: MarkerLayout = DEFAULT_LAYOUT,
+    T_B_T_expected: np.ndarray | None = None,
 ) -> DatumMeasurement:
     """Detect the marker in a capture and estimate its pose in B.
+
+    Args:
+        capture: the view (image, depth, controller T_B_E, intrinsics).
+        X: the calibrated hand–eye transform T_E_C.
+        station, datum: which datum this is meant to be (for the nominal model and reports).
+        method: "pnp" or "depth" (the paper's eq. 3–7).
+        T_B_T_expected: where the datum is believed to be (nominal model or an earlier
+            measurement); when several markers are complete in the view, the one imaged nearest
+            to it is measured. Default: the one nearest the image centre.
 
     Raises:
         vision.exceptions.RefusedView: partial, occluded, blurred, oblique or ambiguous view; the
             reason is in the message. No pose is returned for such a view.
     """
-    m = measure_marker(capture.rgb, capture.camera, depth=capture.depth, method=method, layout=layout)  # type: ignore[arg-type]
+    expected_px = None
+    if T_B_T_expected is not None:
+        origin_C = np.linalg.inv(np.asarray(capture.T_B_E) @ X) @ np.asarray(T_B_T_expected)[:, 3]
+        if origin_C[2] > 0:
+            u, v = (capture.camera.ideal().K @ (origin_C[:3] / origin_C[2]))[:2]
+            expected_px = (float(u), float(v))
+    m = measure_marker(
+        capture.rgb,
+        capture.camera,
+        depth=capture.depth,
+        method=method,  # type: ignore[arg-type]
+        layout=layout,
+        expected_px=expected_px,
+    )
     return DatumMeasurement(
         station=station,
         datum=datum,
