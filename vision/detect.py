@@ -180,24 +180,26 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     raise InputError(f"image must be (H, W) or (H, W, 3), got {img.shape}")
 
 
-def _ellipse_deviations(pts: np.ndarray, owner: np.ndarray, ell: np.ndarray) -> np.ndarray:
+def _ellipse_deviations(pts: np.ndarray, counts: np.ndarray, ell: np.ndarray) -> np.ndarray:
     """Max radial distance (px) of each contour's points to its fitted ellipse.
 
-    ``pts`` (P, 2) are all contour points, ``owner`` (P,) the ellipse each belongs to, ``ell``
-    (E, 5) the ellipses (u, v, a, b, angle). The radial distance is the normalised radius error
-    scaled by the local radius (exact on a circle). The contour runs along the centres of the
-    boundary pixels, so a perfect circle already shows ~0.5–0.85 px.
+    ``pts`` (P, 2) are the contour points, contour after contour, ``counts`` (E,) how many
+    points each contour has, ``ell`` (E, 5) the ellipses (u, v, a, b, angle). The radial distance
+    is the normalised radius error scaled by the local radius (exact on a circle). The contour
+    runs along the centres of the boundary pixels, so a perfect circle already shows ~0.5–0.85 px.
     """
-    e = ell[owner]
-    d = pts - e[:, :2]
-    c, s = np.cos(e[:, 4]), np.sin(e[:, 4])
-    x = d[:, 0] * c + d[:, 1] * s
-    y = -d[:, 0] * s + d[:, 1] * c
-    rho = np.sqrt((x / e[:, 2]) ** 2 + (y / e[:, 3]) ** 2)
-    dev = np.abs(rho - 1.0) * np.hypot(x, y) / np.maximum(rho, 1e-9)
-    out = np.zeros(len(ell))
-    np.maximum.at(out, owner, dev)
-    return out
+    e = np.repeat(
+        np.column_stack([ell[:, :2], np.cos(ell[:, 4]), np.sin(ell[:, 4]), 1.0 / ell[:, 2], 1.0 / ell[:, 3]]).T,
+        counts,
+        axis=1,
+    )  # (6, P): u, v, cos, sin, 1/a, 1/b per point
+    du, dv = pts[:, 0] - e[0], pts[:, 1] - e[1]
+    x = du * e[2] + dv * e[3]
+    y = dv * e[2] - du * e[3]
+    r = np.hypot(x, y)
+    rho = np.hypot(x * e[4], y * e[5])
+    dev = np.abs(rho - 1.0) * r / np.maximum(rho, 1e-9)
+    return np.maximum.reduceat(dev, np.concatenate([[0], np.cumsum(counts)[:-1]]))
 
 
 def _candidates(grey: np.ndarray) -> _Candidates:
@@ -238,11 +240,17 @@ def _candidates(grey: np.ndarray) -> _Candidates:
     keep = np.isfinite(ells).all(axis=1) & (ells[:, 3] > 0)
     if not keep.any():
         return _NO_CANDIDATES
-    owner = np.repeat(np.arange(idx.size), n_pts)
-    on = keep[owner]
-    remap = np.cumsum(keep) - 1
-    dev = _ellipse_deviations(pts[on].astype(float), remap[owner[on]], ells[keep])
+    if not keep.all():
+        pts = pts[np.repeat(keep, n_pts)]
+    dev = _ellipse_deviations(pts, n_pts[keep], ells[keep])
     return _Candidates(ells[keep], area[keep], dev, bbox[keep], parent[idx[keep]].astype(np.intp))
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a short 1-D array, without its overhead (it is called a few times a frame)."""
+    v = np.sort(x)
+    k = len(v) // 2
+    return float(v[k] if len(v) % 2 else 0.5 * (v[k - 1] + v[k]))
 
 
 @lru_cache(maxsize=64)
@@ -364,16 +372,9 @@ def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.
     g = np.clip(np.minimum(grow, gap / 2 - 0.5), 0.5, grow)
     ring_hi = np.maximum(np.minimum(g + 2.5, gap - 1.0), g + 0.5)
     need = np.ceil(a + ring_hi).astype(int) + 1
-    centres = np.empty((len(ell), 2))
-    spread = np.empty(len(ell))
-    ok = np.empty(len(ell), dtype=bool)
-    # Batch circles of similar size in one square window size (the anchor is bigger).
-    small = need <= np.median(need) + 2
-    for sel in (np.flatnonzero(small), np.flatnonzero(~small)):
-        if sel.size:
-            centres[sel], spread[sel], ok[sel] = _centroid_batch(
-                grey, ell[sel], g[sel], ring_hi[sel], int(need[sel].max())
-            )
+    # One batch, all windows of the largest size: the fixed cost of a batch (~60 array
+    # operations) outweighs the extra pixels of the anchor-sized windows.
+    centres, spread, ok = _centroid_batch(grey, ell, g, ring_hi, int(need.max()))
     spread = np.where(ok, spread, np.inf)
     return centres, spread, np.where(ok, gap, -np.inf)
 
@@ -381,76 +382,106 @@ def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.
 def _centroid_batch(
     grey: np.ndarray, ell: np.ndarray, g: np.ndarray, ring_hi: np.ndarray, R: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # All circles of the batch in one (N, S, S) stack of square windows, S = 2R + 1, centred on
+    # the rounded ellipse centres. Costs scale with the number of full-stack operations, so the
+    # geometry is a quadratic form and the masks are thresholds on it (no per-pixel rotation,
+    # no square root), and reductions go through separable sums and matmuls.
     f32 = np.float32
-    a, b, th = (c.astype(f32)[:, None, None] for c in ell.T[2:])
-    g3, rh3 = g.astype(f32)[:, None, None], ring_hi.astype(f32)[:, None, None]
+    n = len(ell)
+    S = 2 * R + 1
     off = np.arange(-R, R + 1)
-    ui = np.rint(ell[:, 0]).astype(int)
-    vi = np.rint(ell[:, 1]).astype(int)
+    ui = np.rint(ell[:, 0]).astype(np.intp)
+    vi = np.rint(ell[:, 1]).astype(np.intp)
     h, w = grey.shape
-    cols = ui[:, None, None] + off[None, None, :]  # (N, 1, S) pixel columns
-    rows = vi[:, None, None] + off[None, :, None]  # (N, S, 1) pixel rows
     clipped = ui.min() - R < 0 or vi.min() - R < 0 or ui.max() + R >= w or vi.max() + R >= h
     if clipped:
+        cols = ui[:, None, None] + off[None, None, :]  # (N, 1, S) pixel columns
+        rows = vi[:, None, None] + off[None, :, None]  # (N, S, 1) pixel rows
         roi = grey[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)].astype(f32)
     else:
-        roi = grey[rows, cols].astype(f32)
+        roi = np.lib.stride_tricks.sliding_window_view(grey, (S, S))[vi - R, ui - R].astype(f32)
     offf = off.astype(f32)
-    dx = offf[None, None, :] - (ell[:, 0] - ui).astype(f32)[:, None, None]
-    dy = offf[None, :, None] - (ell[:, 1] - vi).astype(f32)[:, None, None]
+    dxv = offf[None, :] - (ell[:, 0] - ui).astype(f32)[:, None]  # (N, S) along columns
+    dyv = offf[None, :] - (ell[:, 1] - vi).astype(f32)[:, None]  # (N, S) along rows
+    dy = dyv[:, :, None]
+    a, b, th = ell[:, 2], ell[:, 3], ell[:, 4]
     cs, sn = np.cos(th), np.sin(th)
-    x = dx * cs + dy * sn
-    y = dy * cs - dx * sn
+    # rho² = x²/a² + y²/b² in the ellipse's axes (x = dx c + dy s, y = dy c − dx s), expanded.
+    qa = (cs * cs / (a * a) + sn * sn / (b * b)).astype(f32)[:, None]
+    qb = (sn * sn / (a * a) + cs * cs / (b * b)).astype(f32)[:, None]
+    qc = (2.0 * cs * sn * (1.0 / (a * a) - 1.0 / (b * b))).astype(f32)[:, None]
+    q = (qc * dxv)[:, None, :] * dy
+    q += (qa * dxv * dxv)[:, None, :]
+    q += (qb * dyv * dyv)[:, :, None]
     # Approximate signed distance to the edge ellipse in px: (rho − 1) times the mean semi-axis
     # (exact on a circle). Its level sets are ellipses concentric with the edge ellipse, so the
-    # windows stay point-symmetric about it and add no centroid bias.
-    rho = np.sqrt(x * x / (a * a) + y * y / (b * b))
-    dist = (rho - 1.0) * (0.5 * (a + b))
-    ring = (dist >= g3) & (dist < rh3)
-    win = dist < g3
+    # windows stay point-symmetric about it and add no centroid bias. Thresholds on the distance
+    # are thresholds on rho²: dist < d  ⇔  rho² < (1 + d/m)².
+    m = 0.5 * (a + b)
+    t_win = ((1.0 + g / m) ** 2).astype(f32)[:, None, None]
+    t_ring = ((1.0 + ring_hi / m) ** 2).astype(f32)[:, None, None]
+    t_core = ((1.0 - np.minimum(2.0, 0.5 * b) / m) ** 2).astype(f32)[:, None, None]
+    win = q < t_win
+    ring = q < t_ring
+    ring ^= win  # g <= dist < ring_hi (win is inside ring)
+    core = q < t_core
     if clipped:  # window pixels outside the image take no part
         inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
         ring &= inside
         win &= inside
-    core = dist < -np.minimum(f32(2.0), 0.5 * b)
     # Shading: light falls off across the plate, and a brightness slope under a circle pulls a
     # grey centroid towards the darker side (0.02 px for a 30 % fall-off across the image,
     # measured). Light multiplies the printed albedo, so fit a plane L = c0 + c1 dx + c2 dy to the
     # white ring and divide it out: white → 1, black → its albedo ratio k, whatever the slope.
-    # Least-squares plane through the ring pixels, from separable moments: dx varies along
-    # columns only and dy along rows only, so most sums reduce over one axis first.
+    # Least-squares plane through the ring pixels from separable moments: dx varies along
+    # columns only and dy along rows only, so Σ dyⁱ dxʲ over the ring is two small matmuls.
     rw = ring.astype(f32)
-    dxv, dyv = dx[:, 0, :], dy[:, :, 0]  # (N, S)
-    col, row = rw.sum(axis=1), rw.sum(axis=2)
-    rwi = rw * roi
-    icol, irow = rwi.sum(axis=1), rwi.sum(axis=2)
-    A = np.empty((len(ell), 3, 3))
-    A[:, 0, 0] = col.sum(axis=1)
-    A[:, 0, 1] = A[:, 1, 0] = (col * dxv).sum(axis=1)
-    A[:, 0, 2] = A[:, 2, 0] = (row * dyv).sum(axis=1)
-    A[:, 1, 1] = (col * dxv * dxv).sum(axis=1)
-    A[:, 2, 2] = (row * dyv * dyv).sum(axis=1)
-    A[:, 1, 2] = A[:, 2, 1] = ((rw * dy).sum(axis=1) * dxv).sum(axis=1)
-    rhs = np.column_stack([icol.sum(axis=1), (icol * dxv).sum(axis=1), (irow * dyv).sum(axis=1)])
-    fit_ok = A[:, 0, 0] >= 8
-    A[~fit_ok] = np.eye(3)  # keeps the solve defined; those circles are refused below
-    coef = np.linalg.solve(A, rhs[:, :, None])[:, :, 0].astype(f32)
-    light = coef[:, 0, None, None] + coef[:, 1, None, None] * dx + coef[:, 2, None, None] * dy
+    bx = np.stack([np.ones_like(dxv), dxv, dxv * dxv], axis=2)  # (N, S, 3): 1, dx, dx²
+    byt = np.stack([np.ones_like(dyv), dyv, dyv * dyv], axis=1)  # (N, 3, S): 1, dy, dy²
+    m_ring = (byt @ (rw @ bx)).astype(np.float64)  # (N, 3, 3): [i, j] = Σ dyⁱ dxʲ
+    rw *= roi
+    m_grey = (byt[:, :2] @ (rw @ bx[:, :, :2])).astype(np.float64)  # Σ I dyⁱ dxʲ, i, j < 2
+    # Normal equations [[n, Σdx, Σdy], [Σdx, Σdx², Σdxdy], [Σdy, Σdxdy, Σdy²]] c = [ΣI, ΣIdx, ΣIdy],
+    # solved by the adjugate (symmetric 3 x 3, all circles at once).
+    s0, sx, sy = m_ring[:, 0, 0], m_ring[:, 0, 1], m_ring[:, 1, 0]
+    sxx, syy, sxy = m_ring[:, 0, 2], m_ring[:, 2, 0], m_ring[:, 1, 1]
+    r0, r1, r2 = m_grey[:, 0, 0], m_grey[:, 0, 1], m_grey[:, 1, 0]
+    c00, c01, c02 = sxx * syy - sxy * sxy, sxy * sy - sx * syy, sx * sxy - sxx * sy
+    c11, c12, c22 = s0 * syy - sy * sy, sx * sy - s0 * sxy, s0 * sxx - sx * sx
+    det = s0 * c00 + sx * c01 + sy * c02
+    fit_ok = (s0 >= 8) & (np.abs(det) > 1e-9 * np.maximum(s0 * sxx * syy, 1.0))
+    det = np.where(fit_ok, det, 1.0)  # keeps the solve defined; those circles are refused below
+    coef = (
+        np.column_stack(
+            [c00 * r0 + c01 * r1 + c02 * r2, c01 * r0 + c11 * r1 + c12 * r2, c02 * r0 + c12 * r1 + c22 * r2]
+        )
+        / det[:, None]
+    ).astype(f32)
+    light = (coef[:, 0, None] + coef[:, 1, None] * dxv)[:, None, :] + (coef[:, 2, None] * dyv)[:, :, None]
     white = coef[:, 0]
-    norm = roi / np.maximum(light, f32(1.0))
-    k = np.where(core, norm, 0).sum(axis=(1, 2)) / np.maximum(core.sum(axis=(1, 2)), 1)
+    np.maximum(light, f32(1.0), out=light)
+    norm = np.divide(roi, light, out=roi)
+    flat = (n, S * S)
+    core_n = np.count_nonzero(core.reshape(flat), axis=1)
+    k = np.einsum("ij,ij->i", core.reshape(flat), norm.reshape(flat), dtype=f32) / np.maximum(core_n, 1)
     black = k * white
-    wgt = np.where(win, np.clip((1.0 - norm) / np.maximum(1.0 - k, f32(1e-3))[:, None, None], 0.0, 1.0), 0)
-    m00 = wgt.sum(axis=(1, 2), dtype=np.float64)
+    # Weights clip((1 − norm)/(1 − k), 0, 1) inside the window, 0 outside.
+    wgt = np.subtract(f32(1.0), norm, out=norm)
+    wgt *= (1.0 / np.maximum(1.0 - k, f32(1e-3))).astype(f32)[:, None, None]
+    np.clip(wgt, f32(0.0), f32(1.0), out=wgt)
+    wgt *= win
     # Centroid in float64 about the integer window centre (keeps float32 rounding out).
-    cu = (wgt.sum(axis=1) @ off) / m00 + ui
-    cv = (wgt.sum(axis=2) @ off) / m00 + vi
+    b2 = np.column_stack([np.ones(S), off])  # (S, 2): 1, offset
+    mom = b2.T @ (wgt.astype(np.float64) @ b2)  # (N, 2, 2): [i, j] = Σ w dvⁱ duʲ (integer offsets)
+    m00 = mom[:, 0, 0]
+    cu = mom[:, 0, 1] / m00 + ui
+    cv = mom[:, 1, 0] / m00 + vi
     # Edge spread: the band where the weight is between 1/4 and 3/4 is 1.349 sigma wide for a
     # Gaussian-blurred step; its area over the perimeter (Ramanujan) is that width.
-    aa, bb = ell[:, 2], ell[:, 3]
-    hh = ((aa - bb) / (aa + bb)) ** 2
-    perim = np.pi * (aa + bb) * (1 + 3 * hh / (10 + np.sqrt(4 - 3 * hh)))
-    band = np.count_nonzero((wgt > 0.25) & (wgt < 0.75), axis=(1, 2))
+    hh = ((a - b) / (a + b)) ** 2
+    perim = np.pi * (a + b) * (1 + 3 * hh / (10 + np.sqrt(4 - 3 * hh)))
+    wgt -= f32(0.5)
+    band = np.count_nonzero((np.abs(wgt, out=wgt) < f32(0.25)).reshape(flat), axis=1)
     ok = (white - black >= 10.0) & (m00 > 0) & fit_ok
     return np.column_stack([cu, cv]), band / perim / 1.349, ok
 
@@ -498,7 +529,7 @@ def detect_marker(
     if not len(cands):
         raise RefusedView("no_marker", "no dark circles inside a bright area")
     # Keep blobs of marker size: the ordinary circles dominate the median area.
-    med = float(np.median(cands.area))
+    med = _median(cands.area)
     sized = cands.take((cands.area >= 0.2 * med) & (cands.area <= 5.0 * med))
     margin = cfg.border_margin_px + cfg.roi_grow_px + 3.0
     if len(sized) > n or sized.near_border(w, h, margin).any():
@@ -506,7 +537,7 @@ def detect_marker(
         # around the paper) sit on a darker background than the printed circles: keep the
         # blobs whose surroundings are as bright as the majority's (the marker's white).
         level = _surround_level(grey, sized.ell)
-        sized = sized.take(level >= cfg.min_surround_fraction * np.median(level))
+        sized = sized.take(level >= cfg.min_surround_fraction * _median(level))
     regions, counts = np.unique(sized.region, return_counts=True)
     if len(regions) <= 1:
         return _measure_group(grey, camera, layout, cfg, sized, 0)
@@ -555,17 +586,17 @@ def _measure_group(
     axis_ratio = good.ell[:, 3] / good.ell[:, 2] if len(good) else np.ones(1)
     # Size and tilt first: tiny or grazing views also lose circles, and "move closer" or
     # "view more square-on" is the useful advice then.
-    if len(good) >= n // 2 and np.median(semi_minor) < cfg.min_semi_minor_px:
+    med_minor, med_ratio = _median(semi_minor), _median(axis_ratio)
+    if len(good) >= n // 2 and med_minor < cfg.min_semi_minor_px:
         raise RefusedView(
             "too_small",
-            f"circles are {np.median(semi_minor):.1f} px across their semi-minor axes "
-            f"(< {cfg.min_semi_minor_px}); move closer",
+            f"circles are {med_minor:.1f} px across their semi-minor axes (< {cfg.min_semi_minor_px}); move closer",
         )
-    if len(good) >= n // 2 and np.median(axis_ratio) < cfg.min_axis_ratio:
-        tilt = math.degrees(math.acos(min(1.0, float(np.median(axis_ratio)))))
+    if len(good) >= n // 2 and med_ratio < cfg.min_axis_ratio:
+        tilt = math.degrees(math.acos(min(1.0, med_ratio)))
         raise RefusedView(
             "too_oblique",
-            f"circles are foreshortened to {np.median(axis_ratio):.2f} (≈{tilt:.0f}° tilt, "
+            f"circles are foreshortened to {med_ratio:.2f} (≈{tilt:.0f}° tilt, "
             f"limit {math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
         )
     if len(good) != n or good.near_border(w, h, margin).any():
@@ -613,7 +644,7 @@ def _measure_group(
             "too_oblique",
             f"circles {gap.min():.1f} px apart (< {cfg.min_gap_px}); view more square-on",
         )
-    blur_med = float(np.median(blur))
+    blur_med = _median(blur)
     if blur_med > cfg.max_blur_sigma_px:
         raise RefusedView("blurred", f"edge spread {blur_med:.2f} px sigma > {cfg.max_blur_sigma_px} px")
     edge = ellipses[:, :2].copy()

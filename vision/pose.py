@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import cv2
@@ -92,14 +93,22 @@ def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> n
 def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float) -> np.ndarray:
     # (P, 4, 4) poses → (P, N, 2); radius_scale 0 gives the projected circle centres. Plain
     # batched matmuls: this runs ~10 times per frame inside Gauss–Newton.
-    H = K @ Ts[:, :3][:, :, [0, 1, 3]]  # (P, 3, 3) plane → image homographies
-    p = H @ layout.centres_h.T  # (P, 3, N)
-    h3 = H[:, 2, :2]  # (P, 2)
-    q = (H[:, :2, :2] @ h3[:, :, None])[:, :, 0]  # (P, 2)
+    M = K @ Ts[:, :3]  # (P, 3, 4); with z_T = 0 its columns 0, 1, 3 are the plane → image homography
+    p = M @ _plane_points_h(layout)  # (P, 3, N)
+    h3 = M[:, 2, :2]  # (P, 2)
+    q = M[:, :2, 0] * h3[:, :1] + M[:, :2, 1] * h3[:, 1:]  # (P, 2) = H[:2, :2] @ h3
     r2 = (radius_scale * layout.radii) ** 2  # (N,)
     num = p[:, :2, :] * p[:, 2:3, :] - r2 * q[:, :, None]
     den = p[:, 2, :] ** 2 - r2 * np.sum(h3 * h3, axis=1)[:, None]
     return (num / den[:, None, :]).transpose(0, 2, 1)
+
+
+@lru_cache(maxsize=8)
+def _plane_points_h(layout: MarkerLayout) -> np.ndarray:
+    """(4, N) circle centres (x_T, y_T, 0, 1), read-only."""
+    a = np.vstack([layout.centres.T, np.zeros(layout.count), np.ones(layout.count)])
+    a.setflags(write=False)
+    return a
 
 
 _STEP = 1e-6
@@ -202,12 +211,16 @@ class PoseEstimate:
 
 
 def _rms(res: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    r = res.reshape(-1)
+    return math.sqrt(float(r @ r) / len(res))
 
 
 def _tilt(T_C_T: np.ndarray) -> float:
-    sight = T_C_T[:3, 3] / np.linalg.norm(T_C_T[:3, 3])
-    return float(math.atan2(np.linalg.norm(np.cross(sight, T_C_T[:3, 2])), abs(sight @ T_C_T[:3, 2])))
+    # Angle between the line of sight to the origin and the plate normal: atan2(|s × n|, |s · n|).
+    s0, s1, s2 = T_C_T[:3, 3].tolist()
+    n0, n1, n2 = T_C_T[:3, 2].tolist()
+    cross = math.sqrt((s1 * n2 - s2 * n1) ** 2 + (s2 * n0 - s0 * n2) ** 2 + (s0 * n1 - s1 * n0) ** 2)
+    return math.atan2(cross, abs(s0 * n0 + s1 * n1 + s2 * n2))
 
 
 def solve_pnp(
@@ -255,7 +268,8 @@ def solve_pnp(
 
     # Both planar solutions are kept. Rank them by their raw fit; LM-refine the better one, and
     # the other only when it is anywhere near (a clearly worse twin only needs its score).
-    raw = sorted(((_rms(img - project_centres(_rt_to_T(r, t), K, layout)), r, t) for r, t in seeds), key=lambda s: s[0])
+    proj = _ellipse_centres_many(np.array([_rt_to_T(r, t) for r, t in seeds]), K, layout, 0.0)
+    raw = sorted(((_rms(img - p), r, t) for p, (r, t) in zip(proj, seeds, strict=True)), key=lambda s: s[0])
     sols = [(raw[0][0], refine(raw[0][1], raw[0][2]))]
     if len(raw) > 1:
         twin = _rt_to_T(raw[1][1], raw[1][2])
@@ -280,7 +294,9 @@ def solve_pnp(
             T, T_alt, res = T_alt, T, res_alt
             rms, ratio = _rms(res), 1.0 / ratio
             J = _model_and_jacobian(T, K, layout, scale)[1]
-    ecc = ellipse_centres(T, K, layout) - project_centres(T, K, layout)
+    # Offsets removed: ellipse centres (the model at T is img − res when it includes them).
+    model = img - res if correct_eccentricity else ellipse_centres(T, K, layout)
+    ecc = model - project_centres(T, K, layout)
     dof = 2 * layout.count - 6
     sigma = pixel_sigma if pixel_sigma is not None else max(math.sqrt(float(np.sum(res**2)) / dof), 1e-4)
     cov = sigma**2 * np.linalg.inv(J.T @ J)
