@@ -277,11 +277,21 @@ class Session:
 
         The live frame is the ideal render (no sensor noise; the capture applies the sensor model).
         """
+        state = self.teleop.state()
+        key = (state.joints, self._station_index, self._deviation, self._calibration_source)
+        cached = self._live_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]  # the robot has not moved: the same picture, no render
+        live = self._render_live(state)
+        self._live_cache = (key, live)
+        return live
+
+    _live_cache: tuple[Any, LiveView] | None = None
+
+    def _render_live(self, state) -> LiveView:
         from vision.detect import detect_marker, draw_overlay
         from vision.exceptions import RefusedView
         from vision.pose import solve_pnp
-
-        state = self.teleop.state()
 
         def render(s):
             s.set_joints(state.joints)

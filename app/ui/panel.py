@@ -9,6 +9,7 @@ and as a toast, and change nothing.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,6 +38,9 @@ TRANSLATE_BUTTONS = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 TILT_BUTTONS = ("+Rx", "-Rx", "+Ry", "-Ry")
 """Jog the tool axis about X_B and Y_B (rotation about the tool axis is free on a 5-DOF head)."""
 
+TEXT_RATE_HZ = 4.0
+"""Most updates per second of the guidance and motion status lines while they only change numbers."""
+
 SCENARIO_KINDS = ("case-a", "case-b", "case-c", "random (seeded)", "typed values", "none")
 
 
@@ -48,8 +52,7 @@ class ClientPanel:
         self._client = client
         self._id = client.client_id
         self._built = False
-        self._last_motion_md = ""
-        self._last_guidance_md = ""
+        self._text_sent: dict[str, float] = {}
         if app.gate.is_admitted(self._id):
             self._build()
         else:
@@ -272,15 +275,23 @@ class ClientPanel:
 
     def show_live(self, live) -> None:
         self._image.image = live.image
-        if live.guidance_md != self._last_guidance_md:
-            self._guidance_md.content = live.guidance_md
-            self._last_guidance_md = live.guidance_md
+        self._guidance_md.content = self._throttled("guidance", live.guidance_md, self._guidance_md.content)
 
     def refresh_motion(self) -> None:
-        md = self._app.session.motion_md()
-        if md != self._last_motion_md:
-            self._motion_md.content = md
-            self._last_motion_md = md
+        self._motion_md.content = self._throttled("motion", self._app.session.motion_md(), self._motion_md.content)
+
+    def _throttled(self, key: str, new: str, old: str) -> str:
+        """Text lines change every frame while the robot moves; re-rendering markdown in the browser
+        at 20 Hz costs more than the image itself, so changed text goes out at most `TEXT_RATE_HZ`
+        (a change of kind, e.g. "not in view" -> "in view", goes out at once)."""
+        now = time.monotonic()
+        if new == old:
+            return old
+        same_kind = new.split(" ", 2)[:2] == old.split(" ", 2)[:2]
+        if same_kind and now - self._text_sent.get(key, 0.0) < 1.0 / TEXT_RATE_HZ:
+            return old
+        self._text_sent[key] = now
+        return new
 
     def refresh(self) -> None:
         """Redraw the workflow, scenario and results text (after any session change)."""

@@ -45,7 +45,9 @@ class AppServer:
         self.gate = AccessGate(token) if token is not None else AccessGate.for_host(host)
         self.control = ControlArbiter()
         self.server = viser.ViserServer(host=host, port=port, label="trimule-vision", verbose=False)
-        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        # A docked panel: the 3D canvas gets the rest of the window, not all of it (fewer pixels for
+        # software WebGL to fill every frame), and the panel never covers the robot.
+        self.server.gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
         self.scene = SceneView(self.server, session.urdf(), fovy_rad=session.camera_fovy_rad())
         self.scene.set_datum_frame(session.datum_pose_W())
         self._panels: dict[int, ClientPanel] = {}
