@@ -464,6 +464,10 @@ class Session:
         self._deadman = bool(held)
         self.teleop.set_ui_enable(self._deadman)
 
+    def deadman_held(self) -> bool:
+        """The UI's enable as the session holds it (False after a reset or a control change)."""
+        return self._deadman
+
     def jog_translate(self, axis: int, step_m: float) -> str:
         """Move the tool tip by ``step_m`` along base axis ``axis`` (0 x_B, 1 y_B, 2 z_B), capped speed."""
         self._require_motion("jog")

@@ -158,7 +158,7 @@ class ClientPanel:
                 gui.add_button(label).on_click(lambda _, k=kind_: self._download(k))
             for name in FRAME_NAMES:
                 box = gui.add_checkbox(f"Frame {name}", True)
-                box.on_update(lambda _, n=name, b=box: self._on_frame_toggle(n, b))
+                box.on_update(lambda e, n=name, b=box: self._on_frame_toggle(e, n, b))
         self._built = True
         self.show_control(self._app.control.holder)
         self.refresh()
@@ -203,7 +203,9 @@ class ClientPanel:
         _, message = self._app.control.release(self._id)
         self.show_message(message)
 
-    def _on_deadman(self, _: viser.GuiEvent) -> None:
+    def _on_deadman(self, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return  # the server set the box (control change, e-stop reset): nothing to do
         if not self._app.control.is_holder(self._id):
             if self._deadman.value:
                 self._deadman.value = False
@@ -227,8 +229,13 @@ class ClientPanel:
         else:
             self._run(lambda: self._app.session.jog_tilt("xy".index(axis[1]), sign * math.radians(step_deg)))
 
-    def _on_frame_toggle(self, name: str, box: viser.GuiCheckboxHandle) -> None:
-        if not self._require_control():
+    def _on_frame_toggle(self, event: viser.GuiEvent, name: str, box: viser.GuiCheckboxHandle) -> None:
+        if event.client is None:
+            return
+        if not self._app.control.is_holder(self._id):
+            box.value = not box.value  # a watcher's click is undone
+            self._require_control()
+            return
             return
         self._app.scene.set_frame_visible(name, bool(box.value))
 
@@ -278,6 +285,10 @@ class ClientPanel:
         self._guidance_md.content = self._throttled("guidance", live.guidance_md, self._guidance_md.content)
 
     def refresh_motion(self) -> None:
+        # The box mirrors the session's enable: a reset, a hand-over or a lost client clears it.
+        held = self._app.session.deadman_held() and self._app.control.is_holder(self._id)
+        if self._deadman.value != held:
+            self._deadman.value = held
         self._motion_md.content = self._throttled("motion", self._app.session.motion_md(), self._motion_md.content)
 
     def _throttled(self, key: str, new: str, old: str) -> str:
