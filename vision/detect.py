@@ -203,7 +203,10 @@ def _ellipse_deviations(pts: np.ndarray, counts: np.ndarray, ell: np.ndarray) ->
 
 
 def _candidates(grey: np.ndarray) -> _Candidates:
-    _, binary = cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    # Otsu's level from every other row and column (a quarter of the pixels, the same two
+    # modes), then the full-resolution threshold at that level: 3x cheaper than Otsu on all.
+    level, _ = cv2.threshold(grey[::2, ::2].copy(), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    _, binary = cv2.threshold(grey, level, 255, cv2.THRESH_BINARY)
     contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if hierarchy is None:
         return _NO_CANDIDATES
@@ -229,14 +232,22 @@ def _candidates(grey: np.ndarray) -> _Candidates:
             np.maximum.reduceat(pts[:, 1], start),
         ]
     )
-    ells = np.full((idx.size, 5), np.nan)
-    for k in np.flatnonzero(area >= 12.0):
-        (u, v), (d1, d2), ang = cv2.fitEllipseDirect(contours[idx[k]])
-        # OpenCV returns full axes and the angle of the first axis in degrees.
-        if d1 >= d2:
-            ells[k] = (u, v, d1 / 2, d2 / 2, math.radians(ang))
-        else:
-            ells[k] = (u, v, d2 / 2, d1 / 2, math.radians(ang + 90.0))
+    # OpenCV returns (centre, full axes, angle of the first axis in degrees).
+    big = area >= 12.0
+    fits = np.full((idx.size, 5), np.nan)
+    if big.any():
+        fits[big] = [
+            (u, v, d1, d2, ang) for (u, v), (d1, d2), ang in map(cv2.fitEllipseDirect, (contours[i] for i in idx[big]))
+        ]
+    swap = fits[:, 3] > fits[:, 2]  # make axis 2 the semi-major one
+    ells = np.column_stack(
+        [
+            fits[:, :2],
+            0.5 * np.maximum(fits[:, 2], fits[:, 3]),
+            0.5 * np.minimum(fits[:, 2], fits[:, 3]),
+            np.radians(fits[:, 4] + np.where(swap, 90.0, 0.0)),
+        ]
+    )
     keep = np.isfinite(ells).all(axis=1) & (ells[:, 3] > 0)
     if not keep.any():
         return _NO_CANDIDATES
@@ -294,22 +305,18 @@ def identify(
     # (hull order kept, so every combination is a simple polygon).
     combos = _quads(int(hull.size))
     q = pts[hull[combos]]  # (M, 4, 2)
-    area = 0.5 * np.sum(
-        q[:, :, 0] * np.roll(q[:, :, 1], -1, axis=1) - np.roll(q[:, :, 0], -1, axis=1) * q[:, :, 1],
-        axis=1,
-    )
+    # Signed area of a simple quadrilateral: half the cross product of its diagonals.
+    d02, d13 = q[:, 2] - q[:, 0], q[:, 3] - q[:, 1]
+    area = 0.5 * (d02[:, 0] * d13[:, 1] - d02[:, 1] * d13[:, 0])
     best = int(np.argmax(np.abs(area)))
     corners = hull[combos[best]]
     if area[best] < 0:  # make the order positive (clockwise on screen, y down) like the layout
         corners = corners[::-1]
     # Anchor: the corner blob much larger than its two nearest neighbours (a local ratio, so
     # perspective size changes across the plate cancel).
-    ratios = []
-    for k in corners:
-        d = np.linalg.norm(pts - pts[k], axis=1)
-        nn = np.argsort(d)[1:3]
-        ratios.append(size[k] / max(float(np.mean(size[nn])), 1e-12))
-    ratios = np.array(ratios)
+    diff = pts[corners, None, :] - pts[None, :, :]
+    nn = np.argsort(np.einsum("kij,kij->ki", diff, diff), axis=1)[:, 1:3]  # (4, 2), [0] is itself
+    ratios = size[corners] / np.maximum(size[nn].mean(axis=1), 1e-12)
     order_r = np.argsort(ratios)[::-1]
     if ratios[order_r[0]] < anchor_ratio or ratios[order_r[1]] > 0.5 * (1 + anchor_ratio):
         raise RefusedView(
@@ -320,16 +327,21 @@ def identify(
     src = layout.centres[list(layout.corner_ids)].astype(np.float32)
     H = cv2.getPerspectiveTransform(src, pts[corners].astype(np.float32))
     pred = cv2.perspectiveTransform(layout.centres.reshape(-1, 1, 2), H).reshape(-1, 2)
-    d = np.linalg.norm(pred[:, None, :] - pts[None, :, :], axis=2)  # (id, blob)
+    diff = pred[:, None, :] - pts[None, :, :]
+    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))  # (id, blob)
     order = np.argmin(d, axis=1)
     # Match radius: a third of the local pitch in pixels, from the predicted neighbours.
-    pitch_px = np.min(np.linalg.norm(pred[:, None] - pred[None, :], axis=2) + np.eye(n) * 1e9, axis=1)
+    diff = pred[:, None, :] - pred[None, :, :]
+    pp = np.einsum("ijk,ijk->ij", diff, diff)
+    np.fill_diagonal(pp, np.inf)
+    pitch_px = np.sqrt(pp.min(axis=1))
     if len(set(order.tolist())) != n or np.any(d[np.arange(n), order] > pitch_px / 3):
         raise RefusedView("not_identified", "the blobs do not match the marker layout")
-    Hf, _ = cv2.findHomography(layout.centres, pts[order], 0)
+    matched = pts[order]
+    Hf, _ = cv2.findHomography(layout.centres, matched, 0)
     if Hf is None:
         raise RefusedView("not_identified", "homography fit failed")
-    res = cv2.perspectiveTransform(layout.centres.reshape(-1, 1, 2), Hf).reshape(-1, 2) - pts[order]
+    res = cv2.perspectiveTransform(layout.centres.reshape(-1, 1, 2), Hf).reshape(-1, 2) - matched
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     if rms > max_homography_rms_px:
         raise RefusedView(

@@ -154,12 +154,18 @@ def _gauss_newton(
     """
     obs = img.reshape(-1)
     J = None
+    last = math.inf
     for _ in range(max(1, max_iterations)):
         f, J = _model_and_jacobian(T, K, layout, radius_scale)
         d = np.linalg.solve(J.T @ J, J.T @ (obs - f))
         T = _apply_delta(T, d)
-        if abs(d).max() < 1e-9:  # < 1 nm and < 1 nrad: far below any measurable effect
+        step = float(abs(d).max())
+        # Done below 1 nm / 1 nrad (far below any measurable effect), or once convergence is
+        # visibly quadratic (a step < 1 µm and 100x smaller than the last): the next step would
+        # be ~step²/last, below 1e-10.
+        if step < 1e-9 or (step < 1e-6 and step < 1e-2 * last):
             break
+        last = step
     res = img - _ellipse_centres_many(T[None], K, layout, radius_scale)[0]
     return T, res, J
 
