@@ -66,13 +66,18 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str) -> dict[str
 
 
 def bench_ui(quick: bool) -> dict[str, float]:
-    """Camera panel rate with one headless Chromium client at 1280x800 (see the module docstring).
+    """Camera panel rate with one headless Chromium client (see the module docstring).
+
+    Software WebGL (SwiftShader, no GPU) fills every pixel of the 3D view on the CPU, and viser
+    renders a 3D frame per message batch while the robot moves, so the rate depends on the window
+    size; it is measured at three sizes, side by side:
 
     Returns:
-        ``ui_image_hz``: browser-side distinct frames per second on the default page;
-        ``ui_image_push_hz``: server-side frames in the same window;
-        ``ui_image_hz_dpr05``: the same page opened with viser's ``?fixedDpr=0.5`` (half-resolution
-        3D view), the setting for software WebGL, side by side;
+        ``ui_image_hz``: browser-side distinct frames per second in headless Chromium's default
+        800x600 window; ``ui_image_push_hz``: server-side frames in the same window;
+        ``ui_image_hz_1280x720``: the same at Playwright's default 1280x720 viewport;
+        ``ui_image_hz_1280x720_dpr05``: 1280x720 with viser's ``?fixedDpr=0.5`` (half-resolution
+        3D view, the setting for machines without a GPU);
         ``ui_image_target_hz``: the floor the issue sets (15).
         Empty if Chromium is missing (the bench prints why).
     """
@@ -81,7 +86,8 @@ def bench_ui(quick: bool) -> dict[str, float]:
     if chromium_path() is None:
         print("bench ui: chromium not installed (apt-get install chromium); skipped")
         return {}
-    out = _measure(quick, (1280, 800), "")
-    out["ui_image_hz_dpr05"] = _measure(quick, (1280, 800), "?fixedDpr=0.5")["ui_image_hz"]
+    out = _measure(quick, (800, 600), "")
+    out["ui_image_hz_1280x720"] = _measure(quick, (1280, 720), "")["ui_image_hz"]
+    out["ui_image_hz_1280x720_dpr05"] = _measure(quick, (1280, 720), "?fixedDpr=0.5")["ui_image_hz"]
     out["ui_image_target_hz"] = 15.0
     return out
