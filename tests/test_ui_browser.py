@@ -145,6 +145,10 @@ def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibrati
             after = [float(v) for v in row.split("\t")[2].split("/")]
             assert max(after) < 0.1, row
         assert {"theoretical", "uncompensated", "compensated"} <= set(app.scene.path_names())
+        with page.expect_download() as download:
+            page.get_by_role("button", name="Download CSV").click()
+        csv_text = Path(download.value.path()).read_text()
+        assert csv_text.startswith("hole,before_x_mm") and len(csv_text.splitlines()) == 6
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "ui_workflow.png"))
 

@@ -253,7 +253,7 @@ class ClientPanel:
         except StepError as exc:
             self.show_message(str(exc), error=True)
             return
-        self._client.send_file_download(name, payload)
+        self._client.send_file_download(name, payload, save_immediately=True)
         self.show_message(f"Sent {name} ({len(payload)} bytes).")
 
     def _show_help(self) -> None:
