@@ -300,7 +300,7 @@ class Session:
 
         rgb, cam = self._station.call(render)
         try:
-            det = detect_marker(rgb, cam)
+            det = detect_marker(rgb, cam, expected_px=self._expected_px(state.T_B_E, cam))
         except RefusedView as refusal:
             self._live_detected = False
             image = draw_overlay(rgb, None, refusal=refusal)
@@ -322,6 +322,17 @@ class Session:
             if not 20.0 <= tilt <= 40.0:
                 text += " — *Auto-align* tilts to the 20–40° measuring pose"
         return LiveView(image=image, in_view=True, guidance_md=text + ". Ready to *Capture marker*.")
+
+    def _expected_px(self, T_B_E: np.ndarray, cam) -> tuple[float, float] | None:
+        """Where the nominal model images the datum origin (ideal pixels), if calibrated and ahead:
+        the detector then picks that marker when several are complete in view."""
+        X = self._calibration_X()
+        if X is None:
+            return None
+        p_C = np.linalg.inv(T_B_E @ X) @ self.T_B_T_nominal()[:, 3]
+        if p_C[2] <= 1e-3:
+            return None
+        return (float(cam.fx * p_C[0] / p_C[2] + cam.cx), float(cam.fy * p_C[1] / p_C[2] + cam.cy))
 
     def _guidance(self, T_B_E: np.ndarray, image: np.ndarray, cam, *, reason: str) -> str:
         """Where the datum is from the nominal model, drawn as an arrow on ``image`` (in place).
@@ -665,7 +676,7 @@ class Session:
 
         capture, _ = self._capture_now(with_truth=False)
         try:
-            return measure_datum(capture, X, station=self._station_index)
+            return measure_datum(capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
         except RefusedView as exc:
             raise StepError(
                 step,
@@ -737,7 +748,9 @@ class Session:
             raise StepError("capture", "robot_still", "Capture marker: the robot is still moving; wait until it stops.")
         capture, truth = self._capture_now(with_truth=True)
         try:
-            detection = detect_marker(capture.rgb, capture.camera)
+            detection = detect_marker(
+                capture.rgb, capture.camera, expected_px=self._expected_px(capture.T_B_E, capture.camera)
+            )
         except RefusedView as exc:
             raise StepError(
                 "capture",
@@ -765,7 +778,7 @@ class Session:
             )
         X = self._require_calibration("estimate")
         try:
-            m = measure_datum(self._capture, X, station=self._station_index)
+            m = measure_datum(self._capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
         except RefusedView as exc:
             raise StepError(
                 "estimate",
