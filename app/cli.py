@@ -18,7 +18,7 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     """Base classes of the errors that mean "the input was wrong", from whichever packages exist."""
     from robot.errors import RobotError
 
-    types: list[type[BaseException]] = [RobotError, FileNotFoundError, IsADirectoryError, PermissionError]
+    types: list[type[BaseException]] = [RobotError, OSError]  # OSError: unreadable or unwritable paths
     for module, name in (("vision.exceptions", "VisionError"), ("app.errors", "AppError")):
         try:
             mod = __import__(module, fromlist=[name])
