@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -113,6 +114,11 @@ def calibrate_in_station(*, seed: int = 0, poses: int = 12, station_index: int =
 
 def run_calibration(out: str, seed: int = 0, poses: int = 12) -> CalibrationRun:
     """`trimule calibrate --out FILE`: calibrate, print the report, write the file atomically."""
+    target = Path(out)
+    if target.is_dir():
+        raise OSError(f"--out {out} is a directory; give the calibration file's path")
+    if not target.parent.resolve().is_dir():
+        raise OSError(f"--out {out}: folder {target.parent} does not exist")
     run = calibrate_in_station(seed=seed, poses=poses)
     print(f"hand–eye: {run.summary()}")
     for line in run.refused:

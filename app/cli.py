@@ -19,7 +19,11 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     from robot.errors import RobotError
 
     types: list[type[BaseException]] = [RobotError, OSError]  # OSError: unreadable or unwritable paths
-    for module, name in (("vision.exceptions", "VisionError"), ("app.errors", "AppError")):
+    for module, name in (
+        ("vision.exceptions", "VisionError"),
+        ("app.station.errors", "StationError"),
+        ("app.session", "StepError"),
+    ):
         try:
             mod = __import__(module, fromlist=[name])
             types.append(getattr(mod, name))
@@ -28,13 +32,23 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     return tuple(types)
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer port, got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 0..65535 (0 picks a free one), got {port}")
+    return port
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="trimule", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("serve", help="the browser app (default http://127.0.0.1:8080)")
     s.add_argument("--host", default="127.0.0.1", help="bind address; anything but loopback requires a token")
-    s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--port", type=_port, default=8080)
     s.add_argument("--scenario", help="scenario TOML to start with (default: the embedded scene)")
     s.add_argument("--headless", action="store_true", help="run guide → capture → estimate → compensate, print it")
 
@@ -55,6 +69,7 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="export views (RGB, depth, intrinsics, ground truth) for external tools")
     r.add_argument("--scenario", required=True)
     r.add_argument("--out", required=True, help="output directory (must not exist or be empty)")
+    r.add_argument("--overwrite", action="store_true", help="replace a non-empty --out directory")
 
     m = sub.add_parser("marker", help="the printable target at true scale")
     m.add_argument("--out", required=True, help="SVG file to write")
@@ -89,7 +104,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "render":
         from app.station import render_scenario
 
-        render_scenario(args.scenario, args.out)
+        render_scenario(args.scenario, args.out, overwrite=args.overwrite)
         return 0
     if args.command == "marker":
         from app.files import write_text_atomic

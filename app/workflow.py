@@ -164,7 +164,7 @@ def joints_along(path_B: np.ndarray, robot: TriMule | None = None) -> list[Joint
 
 
 @dataclass(frozen=True)
-class HoleError:
+class HoleScore:
     """Error of one drilled hole: absolute per-axis position error in B (mm), before/after M."""
 
     hole: int
@@ -176,7 +176,7 @@ class HoleError:
 class CaseScore:
     """Per-hole errors and the orientation error (drilling axis vs plate normal), degrees."""
 
-    holes: tuple[HoleError, ...]
+    holes: tuple[HoleScore, ...]
     orientation_before_deg: float
     orientation_after_deg: float
 
@@ -214,7 +214,7 @@ def score_case(station: int, M: np.ndarray, truth: GroundTruth) -> CaseScore:
         errors.append(np.abs((executed[:, :3, 3] - intended_W[:, :3, 3]) @ R_B_W.T) * 1e3)
         orientation.append(max(math.degrees(_angle(T[:3, 2], normal_W)) for T in executed))
     holes = tuple(
-        HoleError(i + 1, tuple(map(float, b)), tuple(map(float, a)))  # type: ignore[arg-type]
+        HoleScore(i + 1, tuple(map(float, b)), tuple(map(float, a)))  # type: ignore[arg-type]
         for i, (b, a) in enumerate(zip(errors[0], errors[1], strict=True))
     )
     return CaseScore(holes, orientation[0], orientation[1])

@@ -125,7 +125,7 @@ def render_views(
     if out.exists() and not out.is_dir():
         raise StationError(f"--out {out}: exists and is not a directory")
     if out.exists() and any(out.iterdir()) and not overwrite:
-        raise StationError(f"--out {out}: directory is not empty (pass overwrite to replace it)")
+        raise StationError(f"--out {out}: directory is not empty (pass --overwrite to replace it)")
     say = progress or (lambda _msg: None)
     k = scenario.station
     D = scenario.deviation_for()
