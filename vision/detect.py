@@ -359,7 +359,8 @@ def _surround_level(grey: np.ndarray, ell: np.ndarray, offset: float = 3.0) -> n
     u = np.rint(u0 + x * np.cos(th) - y * np.sin(th)).astype(int)
     v = np.rint(v0 + x * np.sin(th) + y * np.cos(th)).astype(int)
     h, w = grey.shape
-    return np.median(grey[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], axis=1)
+    ring = np.sort(grey[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], axis=1)
+    return 0.5 * (ring[:, 15].astype(float) + ring[:, 16])  # median of the 32 samples
 
 
 def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -411,7 +412,8 @@ def _centroid_batch(
         rows = vi[:, None, None] + off[None, :, None]  # (N, S, 1) pixel rows
         roi = grey[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)].astype(f32)
     else:
-        roi = np.lib.stride_tricks.sliding_window_view(grey, (S, S))[vi - R, ui - R].astype(f32)
+        windows = np.lib.stride_tricks.as_strided(grey, (h - S + 1, w - S + 1, S, S), grey.strides * 2, writeable=False)
+        roi = windows[vi - R, ui - R].astype(f32)
     offf = off.astype(f32)
     dxv = offf[None, :] - (ell[:, 0] - ui).astype(f32)[:, None]  # (N, S) along columns
     dyv = offf[None, :] - (ell[:, 1] - vi).astype(f32)[:, None]  # (N, S) along rows
@@ -448,8 +450,10 @@ def _centroid_batch(
     # Least-squares plane through the ring pixels from separable moments: dx varies along
     # columns only and dy along rows only, so Σ dyⁱ dxʲ over the ring is two small matmuls.
     rw = ring.astype(f32)
-    bx = np.stack([np.ones_like(dxv), dxv, dxv * dxv], axis=2)  # (N, S, 3): 1, dx, dx²
-    byt = np.stack([np.ones_like(dyv), dyv, dyv * dyv], axis=1)  # (N, 3, S): 1, dy, dy²
+    bx = np.empty((n, S, 3), f32)  # 1, dx, dx² along columns
+    bx[:, :, 0], bx[:, :, 1], bx[:, :, 2] = 1.0, dxv, dxv * dxv
+    byt = np.empty((n, 3, S), f32)  # 1, dy, dy² along rows
+    byt[:, 0], byt[:, 1], byt[:, 2] = 1.0, dyv, dyv * dyv
     m_ring = (byt @ (rw @ bx)).astype(np.float64)  # (N, 3, 3): [i, j] = Σ dyⁱ dxʲ
     rw *= roi
     m_grey = (byt[:, :2] @ (rw @ bx[:, :, :2])).astype(np.float64)  # Σ I dyⁱ dxʲ, i, j < 2
@@ -471,11 +475,14 @@ def _centroid_batch(
     ).astype(f32)
     light = (coef[:, 0, None] + coef[:, 1, None] * dxv)[:, None, :] + (coef[:, 2, None] * dyv)[:, :, None]
     white = coef[:, 0]
-    np.maximum(light, f32(1.0), out=light)
+    # Guard against a degenerate plane going dark inside the window (only then is it clamped).
+    if np.any(coef[:, 0] - (R + 1) * (np.abs(coef[:, 1]) + np.abs(coef[:, 2])) < 1.0):  # |dx|, |dy| <= R + 1/2
+        np.maximum(light, f32(1.0), out=light)
     norm = np.divide(roi, light, out=roi)
     flat = (n, S * S)
-    core_n = np.count_nonzero(core.reshape(flat), axis=1)
-    k = np.einsum("ij,ij->i", core.reshape(flat), norm.reshape(flat), dtype=f32) / np.maximum(core_n, 1)
+    core_f = core.reshape(n, 1, S * S).astype(f32)
+    core_n = core_f.sum(axis=2)[:, 0]
+    k = (core_f @ norm.reshape(n, S * S, 1))[:, 0, 0] / np.maximum(core_n, 1)
     black = k * white
     # Weights clip((1 − norm)/(1 − k), 0, 1) inside the window, 0 outside.
     wgt = np.subtract(f32(1.0), norm, out=norm)
@@ -484,7 +491,8 @@ def _centroid_batch(
     wgt *= win
     # Centroid in float64 about the integer window centre (keeps float32 rounding out).
     b2 = np.column_stack([np.ones(S), off])  # (S, 2): 1, offset
-    mom = b2.T @ (wgt.astype(np.float64) @ b2)  # (N, 2, 2): [i, j] = Σ w dvⁱ duʲ (integer offsets)
+    # (N, 2, 2): [i, j] = Σ w dvⁱ duʲ; per-row sums (≤ S terms) in float32, the rest in float64.
+    mom = b2.T @ (wgt @ b2.astype(f32)).astype(np.float64)
     m00 = mom[:, 0, 0]
     cu = mom[:, 0, 1] / m00 + ui
     cv = mom[:, 1, 0] / m00 + vi
@@ -493,7 +501,7 @@ def _centroid_batch(
     hh = ((a - b) / (a + b)) ** 2
     perim = np.pi * (a + b) * (1 + 3 * hh / (10 + np.sqrt(4 - 3 * hh)))
     wgt -= f32(0.5)
-    band = np.count_nonzero((np.abs(wgt, out=wgt) < f32(0.25)).reshape(flat), axis=1)
+    band = (np.abs(wgt, out=wgt) < f32(0.25)).reshape(flat).sum(axis=1)
     ok = (white - black >= 10.0) & (m00 > 0) & fit_ok
     return np.column_stack([cu, cv]), band / perim / 1.349, ok
 
