@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from vision.camera import PAPER_CAMERA
-from vision.exceptions import RefusedView
+from vision.exceptions import InputError, RefusedView
 from vision.marker import DEFAULT_LAYOUT
 from vision.pose import measure_marker, project_centres
 from vision.synth import look_at_pose, render_marker_view, render_markers_view
@@ -54,6 +54,17 @@ def test_one_whole_and_one_partial_marker():
     assert info.value.reason == "partial", str(info.value)
 
 
+def test_two_cut_markers_are_not_combined():
+    # Together they show about a marker's worth of circles; each alone is cut by the frame.
+    A = look_at_pose(0.3, math.radians(10), 0.3, 0.0, offset_px=(-250, 0), camera=CAM)
+    B = _shifted(A, 0.31, 0.0)
+    assert 0 < _in_frame(A) < LAY.count and 0 < _in_frame(B) < LAY.count
+    with pytest.raises(RefusedView) as info:
+        measure_marker(render_markers_view([A, B], CAM), CAM)
+    assert info.value.reason == "partial", str(info.value)
+    assert f"of {LAY.count}" in info.value.detail and f"found {LAY.count} " not in info.value.detail
+
+
 def test_two_whole_markers_the_one_nearest_the_hint():
     A = look_at_pose(0.4, math.radians(30), 0.5, 0.1, offset_px=(-60, 10), camera=CAM)
     B = _shifted(A, 0.20, -0.03)
@@ -70,8 +81,13 @@ def test_two_whole_markers_the_one_nearest_the_hint():
 
 def test_single_marker_reports_no_other_markers():
     T = look_at_pose(0.3, math.radians(30), 0.3, 0.1)
-    m = measure_marker(render_marker_view(T, CAM), CAM)
+    img = render_marker_view(T, CAM)
+    m = measure_marker(img, CAM)
     assert m.detection.quality.other_markers == 0 and m.report()["other_markers"] == 0
+    # A hint anywhere does not matter with one marker; a malformed one is an input error.
+    assert _err_mm(measure_marker(img, CAM, expected_px=(5.0, 500.0)).pose.T_C_T, T) < 0.01
+    with pytest.raises(InputError):
+        measure_marker(img, CAM, expected_px=(1.0, 2.0, 3.0))
 
 
 def test_mujoco_plate_with_both_datums_in_view():

@@ -544,6 +544,8 @@ def detect_marker(
     h, w = grey.shape
     if (w, h) != (camera.width, camera.height):
         raise InputError(f"image is {w} x {h}, camera is {camera.width} x {camera.height}")
+    if expected_px is not None and (np.shape(expected_px) != (2,) or not np.all(np.isfinite(expected_px))):
+        raise InputError(f"expected_px must be two finite pixel coordinates (u, v), got {expected_px!r}")
     cands = _candidates(grey)
     n = layout.count
     if not len(cands):
@@ -562,7 +564,7 @@ def detect_marker(
     if len(regions) <= 1:
         return _measure_group(grey, camera, layout, cfg, sized, 0)
     groups = [sized.take(sized.region == r) for r in regions]
-    hint = np.array(expected_px if expected_px is not None else ((w - 1) / 2, (h - 1) / 2), dtype=float)
+    hint = np.asarray(expected_px if expected_px is not None else ((w - 1) / 2, (h - 1) / 2), dtype=float)
     dist = np.array([np.linalg.norm(g.ell[:, :2].mean(axis=0) - hint) for g in groups])
     complete = []
     for k, g in enumerate(groups):
