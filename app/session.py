@@ -420,8 +420,10 @@ class Session:
         self._station.call(lambda s: s.move_to(k, D))
         with self._lock:
             self._deviation, self._deviation_label = D, label
+            self._aligned = False
             self._reset_measurement()
         self._record("scenario", "ok", label)
+        self._changed()
         return f"Deviation at S{k}: {label} (hidden from the measurement). Measure again."
 
     def move_to_station(self, station: int) -> str:
@@ -440,6 +442,7 @@ class Session:
             self._aligned = False
             self._reset_measurement()
         self._record("station", "ok", f"S{k}")
+        self._changed()
         return f"At station S{k}. Guide the camera to the datum marker."
 
     # ------------------------------------------------------------------ motion

@@ -47,13 +47,15 @@ class AppServer:
         self.server = viser.ViserServer(host=host, port=port, label="trimule-vision", verbose=False)
         # A docked panel: the 3D canvas gets the rest of the window, not all of it (fewer pixels for
         # software WebGL to fill every frame), and the panel never covers the robot.
-        self.server.gui.configure_theme(control_layout="fixed", control_width="large", dark_mode=False, show_logo=False)
+        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.server.gui.main_panel.dock_right()
         self.scene = SceneView(self.server, session.urdf(), fovy_rad=session.camera_fovy_rad())
         self.scene.set_datum_frame(session.datum_pose_W())
         self._panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.Lock()
         self._stop = threading.Event()
         self._frames_pushed = 0
+        self._view_station = session.status().station
         self.control.on_change(self._control_changed)
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
@@ -87,10 +89,14 @@ class AppServer:
 
     # ------------------------------------------------------------------ clients
 
-    def _client_connected(self, client: viser.ClientHandle) -> None:
-        x = self.session.robot_drawing().T_W_B[0, 3]
+    def _look_at_robot(self, client: viser.ClientHandle) -> None:
+        """Point a client's view at the robot's station (from behind the robot, above the track)."""
+        x = float(self.session.robot_drawing().T_W_B[0, 3])
         client.camera.position = (x - 2.2, -2.6, 2.9)
         client.camera.look_at = (x, 1.0, 1.2)
+
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        self._look_at_robot(client)
         panel = ClientPanel(self, client)
         with self._panels_lock:
             self._panels[client.client_id] = panel
@@ -120,6 +126,11 @@ class AppServer:
         else:
             self.scene.set_paths(*preview)
         self.scene.set_datum_frame(self.session.datum_pose_W())
+        station = self.session.status().station
+        if station != self._view_station:
+            self._view_station = station
+            for client in self.server.get_clients().values():
+                self._look_at_robot(client)
         for panel in self.panels():
             panel.refresh()
 
