@@ -149,3 +149,21 @@ def test_deviation_choices_and_station_moves(s1_session: Session) -> None:
     s.move_to_station(3)
     assert s.status().station == 3
     assert abs(s.datum_pose_W()[0, 3] - s.robot_drawing().T_W_B[0, 3]) < 0.5  # the S3 datum, beside the robot
+
+
+def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """`trimule serve --headless --scenario FILE`: no calibration file in the working directory, so
+    it calibrates, then guides, aligns, captures, estimates and compensates, and prints the table."""
+    from app.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    scenario = tmp_path / "s2.toml"
+    scenario.write_text(
+        'name = "s2-case-b"\nstation = 2\nseed = 3\n[deviation]\ntranslation_mm = [5.0, 5.0, 5.0]\n'
+        "rotation_deg = [0.0, 0.3, 0.3]\n"
+    )
+    assert main(["serve", "--headless", "--scenario", str(scenario)]) == 0
+    out = capsys.readouterr().out
+    assert "station S2" in out and "Auto-align done" in out and "Errors per hole" in out
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["worst_after_mm"] < 0.1 and summary["orientation_after_deg"] < 0.01

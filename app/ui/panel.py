@@ -65,6 +65,8 @@ class ClientPanel:
     # ------------------------------------------------------------------ token gate
 
     def _build_gate(self) -> None:
+        # Until the token is typed, this browser sees neither the scene nor any panel.
+        self._client.scene.set_global_visibility(False)
         gui = self._client.gui
         note = gui.add_markdown(
             "**Access token required.** This server is reachable beyond this computer: type the token "
@@ -77,6 +79,7 @@ class ClientPanel:
             if self._app.gate.admit(self._id, field.value):
                 for handle in (note, field, button):
                     handle.remove()
+                self._client.scene.set_global_visibility(True)
                 self._build()
             else:
                 self._client.add_notification("Wrong token", "Try again.", color="red", auto_close_seconds=4.0)
