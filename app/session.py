@@ -180,6 +180,7 @@ class Session:
             try:
                 self.load_calibration(calibration_path)
             except StepError as exc:
+                self._last_message = f"Error: {exc}"
                 self._record("calibration", "refused", str(exc))
 
     # ------------------------------------------------------------------ lifecycle, listeners
