@@ -29,8 +29,13 @@ from robot.job import T_W_P, T_P_datum, drilling_trajectory
 from robot.kinematics import JointState, TriMule
 from robot.track import T_W_B_nominal
 from vision.compensation import BestFit, fit_datums
+from vision.exceptions import RefusedView
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
 from vision.pose import Measurement, marker_in_base, measure_marker
+
+DATUM_MATCH_RADIUS = 0.15
+"""A marker measured farther than this from the expected datum is another datum, m. The plate's
+datums are 0.36 m apart; the deviation bounds (±20 mm, ±2° at ~2 m) move a datum ≤ ~0.09 m."""
 
 MEASURING_DISTANCE = 0.30
 """Camera centre to marker origin for a measurement, m (paper camera: near 0.2, far 0.6)."""
@@ -93,11 +98,12 @@ def measure_datum(
         method: "pnp" or "depth" (the paper's eq. 3–7).
         T_B_T_expected: where the datum is believed to be (nominal model or an earlier
             measurement); when several markers are complete in the view, the one imaged nearest
-            to it is measured. Default: the one nearest the image centre.
+            to it is measured, and a marker farther than `DATUM_MATCH_RADIUS` from it is refused
+            as another datum (the markers look alike). Default: nearest the image centre.
 
     Raises:
-        vision.exceptions.RefusedView: partial, occluded, blurred, oblique or ambiguous view; the
-            reason is in the message. No pose is returned for such a view.
+        vision.exceptions.RefusedView: partial, occluded, blurred, oblique or ambiguous view, or
+            the wrong datum; the reason is in the message. No pose is returned for such a view.
     """
     expected_px = None
     if T_B_T_expected is not None:
@@ -113,10 +119,19 @@ def measure_datum(
         layout=layout,
         expected_px=expected_px,
     )
+    T_B_T = marker_in_base(capture.T_B_E, X, m.pose.T_C_T)
+    if T_B_T_expected is not None:
+        offset = float(np.linalg.norm(T_B_T[:3, 3] - np.asarray(T_B_T_expected)[:3, 3]))
+        if offset > DATUM_MATCH_RADIUS:
+            raise RefusedView(
+                "wrong_datum",
+                f"the marker in view is {offset * 1e3:.0f} mm from datum {datum}'s expected position "
+                f"(limit {DATUM_MATCH_RADIUS * 1e3:.0f} mm): it is another datum; guide the camera to datum {datum}",
+            )
     return DatumMeasurement(
         station=station,
         datum=datum,
-        T_B_T=marker_in_base(capture.T_B_E, X, m.pose.T_C_T),
+        T_B_T=T_B_T,
         measurement=m,
         T_B_E=np.asarray(capture.T_B_E),
     )

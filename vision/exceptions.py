@@ -30,6 +30,7 @@ class RefusedView(VisionError):
         "not_identified",
         "bad_fit",
         "no_depth",
+        "wrong_datum",
     )
 
     def __init__(self, reason: str, detail: str) -> None:
