@@ -378,11 +378,11 @@ def _grey_centroids(grey: np.ndarray, ell: np.ndarray, grow: float) -> tuple[np.
     u0, v0, a, b, th = ell.T
     # Conservative edge-to-edge gap to the nearest neighbour (semi-major axes), so a window
     # never reaches into the next circle at steep tilts.
-    dc = np.linalg.norm(ell[:, None, :2] - ell[None, :, :2], axis=2)
-    gapm = dc - a[:, None] - a[None, :]
+    diff = ell[:, None, :2] - ell[None, :, :2]
+    gapm = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)) - a[:, None] - a[None, :]
     np.fill_diagonal(gapm, np.inf)
     gap = gapm.min(axis=1)
-    g = np.clip(np.minimum(grow, gap / 2 - 0.5), 0.5, grow)
+    g = np.minimum(np.maximum(np.minimum(grow, gap / 2 - 0.5), 0.5), grow)  # np.clip, without its overhead
     ring_hi = np.maximum(np.minimum(g + 2.5, gap - 1.0), g + 0.5)
     need = np.ceil(a + ring_hi).astype(int) + 1
     # One batch, all windows of the largest size: the fixed cost of a batch (~60 array

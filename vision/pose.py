@@ -113,6 +113,7 @@ def _plane_points_h(layout: MarkerLayout) -> np.ndarray:
 
 _STEP = 1e-6
 _DROT = np.array([Rotation.from_rotvec(s * _STEP * e).as_matrix() for e in np.eye(3) for s in (1.0, -1.0)])
+_DT = np.array([s * _STEP * e for e in np.eye(3) for s in (1.0, -1.0)])  # (6, 3) translation steps
 
 
 def _model_and_jacobian(
@@ -125,9 +126,7 @@ def _model_and_jacobian(
     """
     Ts = np.repeat(T[None], 13, axis=0)
     Ts[1:7, :3, :3] = _DROT @ T[:3, :3]
-    for k in range(3):
-        Ts[7 + 2 * k, k, 3] += _STEP
-        Ts[8 + 2 * k, k, 3] -= _STEP
+    Ts[7:, :3, 3] += _DT
     c = _ellipse_centres_many(Ts, K, layout, radius_scale).reshape(13, -1)
     return c[0], ((c[1::2] - c[2::2]) / (2 * _STEP)).T
 
