@@ -5,9 +5,16 @@ the control lock, the live eye-in-hand image, the workflow, motion, scenario and
 Panels are per client so that the token gate and "you hold control" can differ per browser;
 the scene is shared, so everyone sees the same robot.
 
-Threads: viser's own server thread and callback pool; one UI tick thread (`AppServer._tick`)
-that pulls a live frame from the session's render thread and the robot state, and pushes both
-to the scene and every panel; long workflow steps run on the session's step worker.
+Threads: viser's own server thread and callback pool; a live-view thread (`AppServer._live_loop`)
+that renders the camera frame (through the session's render thread) and pushes it to every panel;
+a scene thread (`AppServer._scene_loop`) that pushes the robot pose to the scene at a lower rate,
+just after an image; long workflow steps run on the session's step worker.
+
+Why two rates, out of phase: the browser applies GUI-only message batches (the camera image, text)
+at once, but any batch with a scene update waits for the next 3D frame, and with software WebGL
+(SwiftShader, no GPU) a frame costs tens of ms. Sent together, every image waited for a 3D frame
+and the panel ran at the 3D frame rate. Sent apart, the image is shown on arrival; the scene at
+`SCENE_RATE_HZ` still looks fluid to the operator.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import os
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: no display here
 
@@ -26,8 +34,19 @@ from app.ui.control import AccessGate, ControlArbiter  # noqa: E402
 from app.ui.panel import ClientPanel  # noqa: E402
 from app.ui.scene import SceneView  # noqa: E402
 
-UI_RATE_HZ = 20.0
-"""Target rate of the camera panel and the robot drawing (the issue asks for >= 15 Hz)."""
+if TYPE_CHECKING:
+    from app.session import LiveView
+
+IMAGE_RATE_HZ = 20.0
+"""Cadence of the camera panel (the issue asks for >= 15 Hz in the browser)."""
+
+SCENE_RATE_HZ = 10.0
+"""Most updates per second of the moving 3D parts (robot, carriage, frustum, frames): enough for the
+operator to follow the motion, few enough that a software-WebGL browser keeps up with the image."""
+
+SCENE_AFTER_IMAGE_S = 0.02
+"""Delay of a scene update after an image push: longer than viser's 1/60 s batching window, so the
+image goes out alone, and short, so the scene batch is drawn before the next image arrives."""
 
 
 class AppServer:
@@ -61,8 +80,13 @@ class AppServer:
         self.server.on_client_disconnect(self._client_disconnected)
         session.on_change(self._session_changed)
         self.scene.gizmo.on_update(self._gizmo_moved)
-        self._tick_thread = threading.Thread(target=self._tick, name="ui-tick", daemon=True)
-        self._tick_thread.start()
+        self._image_sent = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._live_loop, name="ui-live", daemon=True),
+            threading.Thread(target=self._scene_loop, name="ui-scene", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -83,7 +107,8 @@ class AppServer:
     def stop(self) -> None:
         """Stop the tick thread, the viser server and the session."""
         self._stop.set()
-        self._tick_thread.join(timeout=5.0)
+        for thread in self._threads:
+            thread.join(timeout=5.0)
         self.server.stop()
         self.session.close()
 
@@ -154,33 +179,62 @@ class AppServer:
             if panel is not None:
                 panel.show_message(str(exc), error=True)
 
-    # ------------------------------------------------------------------ the UI tick
+    # ------------------------------------------------------------------ the UI loops
 
-    def _tick(self) -> None:
-        period = 1.0 / UI_RATE_HZ
+    def _live_loop(self) -> None:
+        """Camera panel: render, detect, overlay and push a frame to every admitted panel at
+        `IMAGE_RATE_HZ` (or as fast as rendering allows under load), with the motion status."""
+        period = 1.0 / IMAGE_RATE_HZ
+        pushed: LiveView | None = None
         next_t = time.perf_counter()
         while not self._stop.is_set():
             try:
-                station = self.session.status().station
-                self.scene.update_robot(self.session.robot_drawing(), station)
                 panels = [p for p in self.panels() if p.admitted]
                 if panels:
                     live = self.session.live_view()
+                    if live is not pushed:  # the session returns the same object while the robot is still
+                        for panel in panels:
+                            panel.show_live(live)
+                        self._frames_pushed += 1
+                        pushed = live
+                        self._image_sent.set()
                     for panel in panels:
-                        panel.show_live(live)
-                    self._frames_pushed += 1
-                for panel in panels:
-                    panel.refresh_motion()
+                        panel.refresh_motion()
             except Exception as exc:  # keep the UI alive; the status line shows what broke
                 for panel in self.panels():
                     panel.show_message(f"UI update failed: {exc}", error=True)
                 self._stop.wait(1.0)
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.perf_counter()
+            next_t = self._wait_until(next_t + period)
+
+    def _scene_loop(self) -> None:
+        """3D scene: move the robot at most `SCENE_RATE_HZ`, each time `SCENE_AFTER_IMAGE_S` after an
+        image push, so that the image and the scene never share a websocket batch."""
+        period, image_period = 1.0 / SCENE_RATE_HZ, 1.0 / IMAGE_RATE_HZ
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            self._wait_until(last + period - image_period)
+            self._image_sent.clear()
+            # No image within a frame (no client, robot still, or rendering late): no batch to avoid.
+            if self._image_sent.wait(timeout=image_period):
+                self._stop.wait(SCENE_AFTER_IMAGE_S)
+            if self._stop.is_set():
+                return
+            last = time.perf_counter()
+            try:
+                self.scene.update_robot(self.session.robot_drawing(), self.session.status().station)
+            except Exception as exc:  # keep the UI alive; the status line shows what broke
+                for panel in self.panels():
+                    panel.show_message(f"Scene update failed: {exc}", error=True)
+                self._stop.wait(1.0)
+
+    def _wait_until(self, t: float) -> float:
+        """Sleep until ``t`` (perf_counter seconds) or stop; returns ``t``, or now if ``t`` has passed
+        (a late loop skips the missed beats rather than bursting to catch up)."""
+        delay = t - time.perf_counter()
+        if delay > 0:
+            self._stop.wait(delay)
+            return t
+        return time.perf_counter()
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None, log: str | None = None) -> None:
