@@ -167,3 +167,12 @@ def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pyt
     assert "station S2" in out and "Auto-align done" in out and "Errors per hole" in out
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["worst_after_mm"] < 0.1 and summary["orientation_after_deg"] < 0.01
+
+
+def test_public_names_stay_importable_from_the_package() -> None:
+    """`app.session` is a package of parts; everything callers import lives at its top level."""
+    import app.session as pkg
+
+    for name in pkg.__all__:
+        assert getattr(pkg, name) is not None, name
+    assert issubclass(pkg.StepError, Exception) and pkg.Session.__module__ == "app.session.core"

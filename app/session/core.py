@@ -1,0 +1,219 @@
+"""The `Session` façade: construction, lifecycle, station and scenario, and the 3D drawing.
+
+The session is one object (the UI and the headless run share it) assembled from its parts:
+`steps` (workflow steps and preconditions), `motion`, `guidance`, `runner` (threads) and
+`reports`; their shared state is declared in `state`. The measurement sees only what a real
+controller would (images, depth, ``T_B_E`` from FK, the calibrated X, the nominal workpiece);
+the ground truth the station keeps (D, true camera) is used only to score the preview and to
+draw the 3D scene.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.session.guidance import Guidance
+from app.session.motion import Motion
+from app.session.reports import Reports
+from app.session.runner import StepRunner
+from app.session.steps import StepError, WorkflowSteps
+from robot import track
+from robot.kinematics import TriMule
+from robot.track import PAPER_CASES, Deviation, random_deviation
+
+DEFAULT_CALIBRATION = Path("calibration.json")
+"""Where `trimule calibrate` writes X by default; the session loads it at start if present."""
+
+
+class Session(WorkflowSteps, Motion, Guidance, StepRunner, Reports):
+    """The operator session (see `app.session`).
+
+    Args:
+        scenario: a scenario TOML path, a parsed `app.station.scenario.Scenario`, or None for the
+            embedded default (station 0, the paper's case a).
+        calibration_path: a calibration file to load at start if it exists (default
+            `DEFAULT_CALIBRATION`); None starts uncalibrated.
+        log_path: optional JSON session log, rewritten atomically after every step.
+        spacemouse: try to open a SpaceMouse over hidapi (hot-plug; absent is fine).
+    """
+
+    def __init__(
+        self,
+        scenario: Any = None,
+        *,
+        calibration_path: Path | str | None = DEFAULT_CALIBRATION,
+        log_path: Path | str | None = None,
+        spacemouse: bool = True,
+    ) -> None:
+        from app.station.scenario import Scenario, load_scenario
+        from app.station.station import SimStation, StationThread
+        from app.teleop.loop import TeleopLoop
+
+        if scenario is None:
+            scenario = Scenario(name="default", station=0, seed=7, deviation=PAPER_CASES["case-a"])
+        elif not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        self.scenario = scenario
+        self.robot = TriMule()
+        self._station_index = scenario.station
+        self._deviation = scenario.deviation_for()
+        self._deviation_label = scenario.name if scenario.deviation is not None else f"random seed {scenario.seed}"
+        sensor = scenario.camera.sensor(scenario.seed)
+        deviations = {scenario.station: self._deviation}
+        self._station = StationThread(
+            lambda: SimStation(scenario.station, deviations=deviations, seed=scenario.seed, sensor=sensor)
+        )
+        self.camera = self._station.call(lambda s: s.camera)
+        device = _open_spacemouse() if spacemouse else None
+        self.teleop = TeleopLoop(self.robot, spacemouse=device)
+        self.teleop.start()
+        self._steps = ThreadPoolExecutor(max_workers=1, thread_name_prefix="session-step")
+        self._lock = threading.RLock()
+        self._busy: str | None = None
+        self._abort = threading.Event()
+        self._listeners: list[Callable[[], None]] = []
+        self._log_path = Path(log_path) if log_path else None
+        self._log: list[dict[str, Any]] = []
+        self._calibration: Any = None
+        self._calibration_source: str | None = None
+        self._live_detected = False
+        self._reset_measurement()
+        self._table_v: dict[str, Any] | None = None
+        self._calibration_file = Path(calibration_path) if calibration_path is not None else DEFAULT_CALIBRATION
+        if calibration_path is not None and Path(calibration_path).is_file():
+            try:
+                self.load_calibration(calibration_path)
+            except StepError as exc:
+                self._last_message = f"Error: {exc}"
+                self._record("calibration", "refused", str(exc))
+
+    def close(self) -> None:
+        """Stop the teleop loop, the step worker and the station's render thread."""
+        self._abort.set()
+        self.teleop.stop()
+        self._steps.shutdown(wait=True, cancel_futures=True)
+        self._station.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def station_count(self) -> int:
+        return len(track.STATION_X)
+
+    def camera_fovy_rad(self) -> float:
+        return math.radians(self.camera.fovy_deg)
+
+    def urdf(self):
+        """The robot URDF (yourdfpy) for the 3D scene."""
+        from robot.urdf_pose import load_robot_urdf
+
+        return load_robot_urdf()
+
+    def robot_drawing(self):
+        """Robot pose for the 3D scene: true base (simulated world), FK tool pose, true mounting."""
+        from app.ui.scene import RobotDrawing
+        from robot.camera_mount import T_E_C_MOUNT
+        from robot.urdf_pose import urdf_configuration
+
+        state = self.teleop.state()
+        T_W_B = track.T_W_B_nominal(self._station_index) @ self._deviation.matrix
+        return RobotDrawing(
+            T_W_B=T_W_B,
+            T_B_E=state.T_B_E,
+            T_E_C=np.asarray(T_E_C_MOUNT),
+            urdf_cfg=urdf_configuration(state.joints),
+        )
+
+    def set_deviation(
+        self,
+        kind: str,
+        *,
+        seed: int | None = None,
+        translation_mm: Any = None,
+        rotation_deg: Any = None,
+    ) -> str:
+        """Set the hidden deviation D at the current station and re-apply it.
+
+        Args:
+            kind: "case-a", "case-b", "case-c" (the paper's), "random (seeded)" (with ``seed``),
+                "typed values" (``translation_mm`` in B, ``rotation_deg`` = α, β, γ) or "none".
+
+        Raises:
+            StepError: unknown kind, a typed value beyond the deviation bounds (names it), or a
+                step is running.
+        """
+        from robot.errors import ParameterError
+        from robot.track import DeviationBounds
+
+        self._require_idle("scenario")
+        if kind in PAPER_CASES:
+            D, label = PAPER_CASES[kind], kind
+        elif kind.startswith("random"):
+            s = int(seed if seed is not None else self.scenario.seed)
+            D, label = random_deviation(s), f"random seed {s}"
+        elif kind.startswith("typed"):
+            try:
+                D = Deviation.from_mm_deg(tuple(translation_mm), tuple(rotation_deg))
+                DeviationBounds().check(D, key="deviation")
+            except (ParameterError, TypeError, ValueError) as exc:
+                raise StepError("scenario", "valid_deviation", f"Deviation refused: {exc}") from None
+            label = "typed " + _deviation_text(D)
+        elif kind == "none":
+            D, label = Deviation(), "none"
+        else:
+            raise StepError("scenario", "valid_deviation", f"Unknown deviation kind {kind!r}")
+        k = self._station_index
+        self._station.call(lambda s: s.move_to(k, D))
+        with self._lock:
+            self._deviation, self._deviation_label = D, label
+            self._aligned = False
+            self._reset_measurement()
+        self._record("scenario", "ok", label)
+        self._changed()
+        return f"Deviation at S{k}: {label} (hidden from the measurement). Measure again."
+
+    def move_to_station(self, station: int) -> str:
+        """Relocate the carriage to ``station``; its deviation (seeded draw) is applied, hidden."""
+        self._require_idle("station")
+        self._require_estop_clear("station")
+        if not 0 <= int(station) < self.station_count():
+            raise StepError("station", "valid_station", f"No station S{station}: 0..{self.station_count() - 1}")
+        k = int(station)
+        D = self._deviation if k == self._station_index else self._station.call(lambda s: s.deviation_for(k))
+        self._station.call(lambda s: s.move_to(k, D))
+        with self._lock:
+            if k != self._station_index:
+                self._deviation_label = f"seeded draw (seed {self.scenario.seed}, S{k})"
+            self._station_index, self._deviation = k, D
+            self._aligned = False
+            self._reset_measurement()
+        self._record("station", "ok", f"S{k}")
+        self._changed()
+        return f"At station S{k}. Guide the camera to the datum marker."
+
+
+def _open_spacemouse():
+    """The hidapi SpaceMouse driver (hot-plug: fine without a device), or None if hidapi is unusable."""
+    try:
+        from app.input.spacemouse import SpaceMouse
+
+        return SpaceMouse()
+    except Exception:
+        return None
+
+
+def _deviation_text(D: Deviation) -> str:
+    d = D.as_dict()
+    t = ", ".join(f"{v:.2f}" for v in d["translation_mm"])
+    r = ", ".join(f"{v:.3f}" for v in d["rotation_deg"])
+    return f"({t}) mm, ({r})°"

@@ -1,0 +1,276 @@
+"""The live camera view with its guidance to the marker, and guidance / auto-align.
+
+The live view renders the ideal camera at the teleop pose, detects the marker and draws the overlay;
+when the marker is not (wholly) in view, the nominal model says where it is (an arrow and a
+suggested jog). `Guidance.guide_from_model` aims the camera from the nominal model (headless);
+`Guidance.auto_align` is the paper's fine adjustment, closed-loop visual servoing from the
+MEASURED datum.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.session.steps import STEP_TITLES, Preconditions, StepError
+
+
+def _align_azimuths() -> tuple[float, ...]:
+    """View-tilt directions tried for the primary datum, in order (`app.experiments.DATUM_AZIMUTHS`):
+    each keeps the camera on the side away from the plate's holes and secondary datum."""
+    from app.experiments import DATUM_AZIMUTHS
+
+    return tuple(DATUM_AZIMUTHS[0])
+
+
+ALIGN_TOLERANCE = (0.001, math.radians(0.3))
+"""Auto-align is done when the re-planned camera pose is within 1 mm and 0.3° of the current one."""
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """One frame for the camera panel.
+
+    Attributes:
+        image: (H, W, 3) uint8 RGB with the detection overlay and, if needed, a guidance arrow.
+        in_view: the whole marker was detected and identified in this frame.
+        guidance_md: a sentence for the operator: what is seen, or where the marker is and how far.
+    """
+
+    image: np.ndarray
+    in_view: bool
+    guidance_md: str
+
+
+class Guidance(Preconditions):
+    """The live view, guidance to the marker, model-based guiding and auto-align."""
+
+    def live_view(self) -> LiveView:
+        """Render the eye camera at the teleop pose, detect the marker, draw the overlay and guidance.
+
+        The live frame is the ideal render (no sensor noise; the capture applies the sensor model).
+        """
+        state = self.teleop.state()
+        key = (state.joints, self._station_index, self._deviation, self._calibration_source)
+        cached = self._live_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]  # the robot has not moved: the same picture, no render
+        live = self._render_live(state)
+        self._live_cache = (key, live)
+        return live
+
+    def _render_live(self, state) -> LiveView:
+        from vision.detect import detect_marker, draw_overlay
+        from vision.exceptions import RefusedView
+        from vision.pose import solve_pnp
+
+        def render(s):
+            s.set_joints(state.joints)
+            rgb, _ = s.render_ideal(depth=False)
+            return rgb, s.ideal_camera
+
+        rgb, cam = self._station.call(render)
+        try:
+            det = detect_marker(rgb, cam, expected_px=self._expected_px(state.T_B_E, cam))
+        except RefusedView as refusal:
+            self._live_detected = False
+            image = draw_overlay(rgb, None, refusal=refusal)
+            text = self._guidance(state.T_B_E, image, cam, reason=f"{refusal.reason}: {refusal.detail}")
+            return LiveView(image=image, in_view=False, guidance_md=text)
+        T_C_T = None
+        try:
+            T_C_T = solve_pnp(det.centres_ideal_px, cam).T_C_T
+        except Exception:  # a pose is only decoration here; the capture step judges the view
+            T_C_T = None
+        self._live_detected = True
+        image = draw_overlay(rgb, det, T_C_T=T_C_T, camera=cam)
+        q = det.quality
+        text = f"**Marker in view**: {q.circles_found}/{q.circles_expected} circles"
+        if T_C_T is not None:
+            dist = float(np.linalg.norm(T_C_T[:3, 3]))
+            tilt = math.degrees(math.acos(min(1.0, abs(T_C_T[2, 2]))))
+            text += f", {dist * 1e3:.0f} mm away, tilt {tilt:.0f}°"
+            if not 20.0 <= tilt <= 40.0:
+                text += " — *Auto-align* tilts to the 20–40° measuring pose"
+        return LiveView(image=image, in_view=True, guidance_md=text + ". Ready to *Capture marker*.")
+
+    def _expected_px(self, T_B_E: np.ndarray, cam) -> tuple[float, float] | None:
+        """Where the nominal model images the datum origin (ideal pixels), if calibrated and ahead:
+        the detector then picks that marker when several are complete in view."""
+        X = self._calibration_X()
+        if X is None:
+            return None
+        p_C = np.linalg.inv(T_B_E @ X) @ self.T_B_T_nominal()[:, 3]
+        if p_C[2] <= 1e-3:
+            return None
+        return (float(cam.fx * p_C[0] / p_C[2] + cam.cx), float(cam.fy * p_C[1] / p_C[2] + cam.cy))
+
+    def _guidance(self, T_B_E: np.ndarray, image: np.ndarray, cam, *, reason: str) -> str:
+        """Where the datum is from the nominal model, drawn as an arrow on ``image`` (in place).
+
+        With a calibration the camera pose is ``T_B_E @ X``; without one the camera is taken to
+        look along the tool axis (the design intent; a few cm off), and the text says so.
+        """
+        X = self._calibration_X()
+        T_B_C = T_B_E @ X if X is not None else T_B_E
+        p_B = self.T_B_T_nominal()[:3, 3]
+        p_C = np.linalg.inv(T_B_C)[:3, :] @ np.append(p_B, 1.0)
+        lateral_B = T_B_C[:3, :3] @ np.array([p_C[0], p_C[1], 0.0])
+        h, w = image.shape[:2]
+        centre = np.array([w / 2.0, h / 2.0])
+        if p_C[2] > 1e-3:
+            uv = np.array([cam.fx * p_C[0] / p_C[2] + cam.cx, cam.fy * p_C[1] / p_C[2] + cam.cy])
+        else:
+            uv = centre + np.array([p_C[0], p_C[1]]) * 1e4
+        direction = uv - centre
+        inside = 0 <= uv[0] < w and 0 <= uv[1] < h
+        if not inside and np.linalg.norm(direction) > 1e-6:
+            tip = centre + direction / np.linalg.norm(direction) * (0.42 * min(w, h))
+            cv2.arrowedLine(
+                image, tuple(int(v) for v in centre), tuple(int(v) for v in tip), (255, 140, 0), 4, cv2.LINE_AA, 0, 0.25
+            )
+        elif inside:
+            cv2.circle(image, (int(uv[0]), int(uv[1])), 18, (255, 140, 0), 2, cv2.LINE_AA)
+        moves = [
+            f"{'+' if v > 0 else '-'}{name} {abs(v) * 1e3:.0f} mm"
+            for name, v in zip(("X", "Y"), lateral_B[:2], strict=True)
+            if abs(v) >= 0.005
+        ]
+        where = "inside the image (partly seen)" if inside else "outside the image (arrow)"
+        text = (
+            f"**Marker not in view** ({reason}). Model: it is {where}, {np.hypot(*lateral_B[:2]) * 1e3:.0f} mm "
+            f"off the {'optical axis' if X is not None else 'tool axis'}, {p_C[2] * 1e3:.0f} mm ahead."
+        )
+        if moves:
+            text += " Suggested jog: " + ", ".join(moves) + "."
+        if X is None:
+            text += " (Approximate until hand-eye is calibrated.)"
+        return text
+
+    def auto_align(self, *, wait: bool = False) -> str:
+        """Closed-loop visual servoing to the measuring pose (paper's fine adjustment).
+
+        Each iteration measures the datum in a fresh image, plans the camera pose at
+        `app.workflow.MEASURING_DISTANCE` and `MEASURING_TILT` from the MEASURED datum
+        (`app.station.planning.plan_look_at` with the calibrated X), and sends it to the teleop loop
+        as a target, which moves there within the speed caps while the deadman is held. It stops
+        when the re-planned pose agrees with the current one (`ALIGN_TOLERANCE`), on e-stop, or
+        after 5 iterations.
+
+        Preconditions: calibration, e-stop clear, deadman held, marker in view.
+        """
+        X = self._require_calibration("align")
+        self._require_motion("align")
+        measured = self._measure_live(X, "align")
+        future = self._run_long("Auto-align", lambda: self._servo(X, measured))
+        if wait:
+            return future.result()
+        return "Auto-align started: the robot moves to the measuring pose (E-STOP aborts)."
+
+    def guide_from_model(self, *, wait: bool = True) -> str:
+        """Coarse guidance without an operator (headless): aim the camera at the datum where the
+        NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and tilt,
+        through the teleop loop (speed caps, deadman). Auto-align then refines from the image.
+
+        Preconditions: calibration (to aim the camera, not the tool), e-stop clear, deadman held.
+        """
+        from app.station.planning import plan_look_at
+        from app.workflow import MEASURING_DISTANCE, T_B_T_nominal
+        from robot.errors import UnreachableError
+
+        X = self._require_calibration("guide")
+        self._require_motion("guide")
+        from app.workflow import MEASURING_TILT
+
+        plan, error = None, None
+        for az in _align_azimuths():
+            try:
+                plan = plan_look_at(
+                    T_B_T_nominal(self._station_index),
+                    MEASURING_DISTANCE,
+                    MEASURING_TILT,
+                    az,
+                    X,
+                    C_previous=self.teleop.state().joints.C,
+                )
+                break
+            except UnreachableError as exc:
+                error = exc
+        if plan is None:
+            raise StepError("guide", "reachable_pose", f"Guide: the nominal datum view is out of reach ({error}).")
+        self.teleop.set_gizmo_pose(plan.T_B_E)
+        if wait:
+            self.wait_until_still(timeout=30.0)
+        self._record("guide", "ok", "aimed at the nominal datum")
+        return "Camera aimed at the datum from the nominal model."
+
+    def _measure_live(self, X: np.ndarray, step: str):
+        from app.workflow import measure_datum
+        from vision.exceptions import RefusedView
+
+        capture, _ = self._capture_now(with_truth=False)
+        try:
+            return measure_datum(capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
+        except RefusedView as exc:
+            raise StepError(
+                step,
+                "marker_in_view",
+                f"{STEP_TITLES[step]}: the marker is not usable in view ({exc}). "
+                "Guide the camera until the whole marker is seen.",
+            ) from None
+
+    def _servo(self, X: np.ndarray, measured) -> str:
+        from app.station.planning import plan_look_at
+        from app.workflow import MEASURING_DISTANCE, MEASURING_TILT
+        from robot.errors import UnreachableError
+
+        azimuth = None
+        plan = None
+        for iteration in range(1, 6):
+            C_prev = self.teleop.state().joints.C
+            candidates = (azimuth,) if azimuth is not None else _align_azimuths()
+            plan = None
+            for az in candidates:
+                try:
+                    plan = plan_look_at(measured.T_B_T, MEASURING_DISTANCE, MEASURING_TILT, az, X, C_previous=C_prev)
+                    azimuth = az
+                    break
+                except UnreachableError:
+                    continue
+            if plan is None:
+                raise StepError("align", "reachable_pose", "Auto-align: no measuring pose is reachable from here.")
+            current = self.teleop.state().T_B_E @ X
+            d_pos = float(np.linalg.norm(plan.T_B_C[:3, 3] - current[:3, 3]))
+            d_ang = math.acos(max(-1.0, min(1.0, float(plan.T_B_C[:3, 2] @ current[:3, 2]))))
+            if d_pos < ALIGN_TOLERANCE[0] and d_ang < ALIGN_TOLERANCE[1]:
+                with self._lock:
+                    self._aligned = True
+                self._record("align", "ok", f"{iteration - 1} moves")
+                return (
+                    f"Auto-align done after {iteration - 1} move(s): camera {MEASURING_DISTANCE * 1e3:.0f} mm from "
+                    f"the datum, tilt {math.degrees(MEASURING_TILT):.0f}°. Capture marker next."
+                )
+            self.teleop.set_gizmo_pose(plan.T_B_E)
+            self._wait_motion()
+            measured = self._measure_live(X, "align")
+        with self._lock:
+            self._aligned = True
+        return "Auto-align stopped after 5 moves (close to the measuring pose). Capture marker next."
+
+    def _wait_motion(self, timeout: float = 30.0) -> None:
+        t_end = time.monotonic() + timeout
+        time.sleep(0.05)
+        while time.monotonic() < t_end:
+            s = self.teleop.state()
+            if self._abort.is_set() or s.estopped:
+                raise StepError("align", "estop_clear", "Auto-align aborted: the e-stop was pressed.")
+            if not s.armed:
+                raise StepError("align", "deadman", "Auto-align paused: the deadman was released.")
+            if s.target is None and not s.moving:
+                return
+            time.sleep(0.02)
+        raise StepError("align", "reachable_pose", "Auto-align: the robot did not reach the measuring pose in time.")

@@ -1,0 +1,230 @@
+"""Reports: the results (JSON, CSV, a plot image), the atomic session log, and the UI's text.
+
+Units at this edge: mm and degrees (the session computes in m and rad); poses as 4x4 lists.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+
+from app.session.state import SessionState
+from app.session.steps import STEP_TITLES, STEPS, StepError
+
+
+class Reports(SessionState):
+    """Results, exports, the session log, and the workflow / estimate / results / Table V text."""
+
+    def results(self) -> dict[str, Any]:
+        """Everything measured so far (JSON-ready; mm and degrees at this edge)."""
+        with self._lock:
+            out: dict[str, Any] = {
+                "scenario": self.scenario.name,
+                "station": self._station_index,
+                "deviation": {"label": self._deviation_label, **self._deviation.as_dict()},
+                "calibration": self._calibration_source,
+            }
+            if self._capture is not None:
+                out["capture"] = {"circles": self._detection.quality.as_dict(), "T_B_E": _mat(self._capture.T_B_E)}
+            if self._estimate is not None:
+                m = self._estimate
+                out["estimate"] = {
+                    "T_B_T": _mat(m.T_B_T),
+                    "std_translation_mm_C": (m.measurement.pose.std_translation_m * 1e3).tolist(),
+                    "std_rotation_deg_C": np.degrees(m.measurement.pose.std_rotation_rad).tolist(),
+                    "reprojection_rms_px": m.measurement.pose.rms_px,
+                    "tilt_deg": math.degrees(m.measurement.pose.tilt_rad),
+                    "quality": m.measurement.detection.quality.as_dict(),
+                }
+            if self._compensation is not None:
+                fit, _ = self._compensation
+                out["compensation"] = {"M": _mat(fit.M), **fit.report_mm()}
+            if self._preview is not None:
+                out.update(self._preview["score"].as_dict())
+            if self._table_v is not None:
+                out["table_v"] = self._table_v
+        return out
+
+    def results_json(self) -> str:
+        return json.dumps(self.results(), indent=2, default=_json_default)
+
+    def results_csv(self) -> str:
+        """Per-hole errors before and after compensation, mm (absolute, per axis of B)."""
+        if self._preview is None:
+            raise StepError("results", "preview", "No results yet: run Capture, Estimate, Compensate first.")
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(["hole", "before_x_mm", "before_y_mm", "before_z_mm", "after_x_mm", "after_y_mm", "after_z_mm"])
+        score = self._preview["score"]
+        for h in score.holes:
+            w.writerow([h.hole, *(f"{v:.6f}" for v in h.before_mm), *(f"{v:.6f}" for v in h.after_mm)])
+        w.writerow(
+            ["orientation_deg", f"{score.orientation_before_deg:.6f}", "", "", f"{score.orientation_after_deg:.6f}"]
+        )
+        return buf.getvalue()
+
+    def plot_image(self) -> np.ndarray | None:
+        """Bar chart of per-hole errors before/after (RGB), or None before the preview."""
+        if self._preview is None:
+            return None
+        return _error_plot(self._preview["score"])
+
+    def plot_png(self) -> bytes:
+        img = self.plot_image()
+        if img is None:
+            raise StepError("results", "preview", "No plot yet: run Capture, Estimate, Compensate first.")
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        return buf.tobytes()
+
+    def _record(self, step: str, outcome: str, detail: str) -> None:
+        """Append to the session log and rewrite it atomically (if a log path was given)."""
+        entry = {"t": time.time(), "step": step, "outcome": outcome, "detail": detail}
+        self._log.append(entry)
+        if self._log_path is not None:
+            from app.files import write_text_atomic
+
+            write_text_atomic(
+                self._log_path,
+                json.dumps({"events": self._log, "results": self.results()}, default=_json_default, indent=1),
+            )
+
+    def steps_md(self) -> str:
+        st = self.status()
+        lines = [
+            f"**Station S{st.station}** · deviation: {st.scenario} (hidden) · calibration: {st.calibration or '—'}"
+        ]
+        for key in STEPS:
+            lines.append(f"{'[x]' if st.steps[key] else '[ ]'} {STEP_TITLES[key]}")
+        if st.busy:
+            lines.append(f"*{st.busy} running…*")
+        elif self._last_message:
+            lines.append(self._last_message)
+        return "  \n".join(lines)
+
+    def scenario_md(self) -> str:
+        return (
+            f"Station S{self._station_index}; deviation in force: **{self._deviation_label}** "
+            "(applied to the simulated carriage, hidden from the measurement)."
+        )
+
+    def estimate_md(self) -> str:
+        m = self._estimate
+        if m is None:
+            return ""
+        pose = m.measurement.pose
+        t = m.T_B_T[:3, 3] * 1e3
+        n = m.T_B_T[:3, 2]
+        std_t = pose.std_translation_m * 1e3
+        std_r = np.degrees(pose.std_rotation_rad)
+        q = m.measurement.detection.quality
+        text = (
+            f"**Datum T in B**: ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) mm, "
+            f"normal ({n[0]:.5f}, {n[1]:.5f}, {n[2]:.5f})  \n"
+            f"1σ (camera axes): {std_t[0]:.3f} / {std_t[1]:.3f} / {std_t[2]:.3f} mm, "
+            f"{std_r[0]:.4f} / {std_r[1]:.4f} / {std_r[2]:.4f}°  \n"
+            f"Quality: {q.circles_found}/{q.circles_expected} circles, reprojection rms {pose.rms_px:.3f} px, "
+            f"tilt {math.degrees(pose.tilt_rad):.1f}°, blur σ {q.blur_sigma_px:.2f} px"
+        )
+        if self._compensation is not None:
+            fit, _ = self._compensation
+            text += (
+                f"  \n**Best fit M**: residual rms {fit.rms * 1e3:.4f} mm, "
+                f"max {fit.max * 1e3:.4f} mm over {len(fit.distances)} points"
+            )
+        return text
+
+    def results_md(self) -> str:
+        if self._preview is None:
+            return "No results yet: Capture marker → Estimate pose → Compensate."
+        score = self._preview["score"]
+        rows = ["| hole | before x / y / z (mm) | after x / y / z (mm) |", "|---|---|---|"]
+        for h in score.holes:
+            b = " / ".join(f"{v:.3f}" for v in h.before_mm)
+            a = " / ".join(f"{v:.4f}" for v in h.after_mm)
+            rows.append(f"| {h.hole} | {b} | {a} |")
+        rows.append(f"| orientation | {score.orientation_before_deg:.4f}° | {score.orientation_after_deg:.5f}° |")
+        worst = max(max(h.after_mm) for h in score.holes)
+        return (
+            "**Errors per hole** (absolute, axes of B; green path = holes, red = uncompensated, blue = compensated)\n\n"
+            + "\n".join(rows)
+            + f"\n\nWorst after compensation: **{worst:.4f} mm**"
+        )
+
+    def table_v_md(self) -> str:
+        from app import paper
+
+        if self._table_v is None:
+            return "Table V: not run yet."
+        r = self._table_v
+        mine = r.get("mean_error_mm", [float("nan")] * 3)
+        rows = [
+            "| | x (mm) | y (mm) | z (mm) | orientation (°) |",
+            "|---|---|---|---|---|",
+            "| this run | "
+            + " | ".join(f"{v:.4f}" for v in mine)
+            + f" | {r.get('mean_orientation_error_deg', float('nan')):.5f} |",
+            "| paper | "
+            + " | ".join(f"{v:.4f}" for v in paper.PAPER_TABLE_V_MEAN_MM)
+            + f" | {paper.PAPER_TABLE_V_MEAN_ORIENTATION_DEG:.5f} |",
+        ]
+        return f"**Table V** ({r.get('views')} views)\n\n" + "\n".join(rows)
+
+
+def _mat(T: np.ndarray) -> list[list[float]]:
+    return np.asarray(T, dtype=float).round(9).tolist()
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def _error_plot(score, width: int = 640, height: int = 300) -> np.ndarray:
+    """Two bar panels (before | after), per hole and axis, each on its own mm scale (RGB uint8)."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    colours = ((220, 60, 50), (60, 160, 60), (50, 90, 220))
+    panels = (
+        ("before compensation", [h.before_mm for h in score.holes]),
+        ("after compensation", [h.after_mm for h in score.holes]),
+    )
+    pw = width // 2
+    for p, (title, values) in enumerate(panels):
+        x0, y0, y1 = p * pw + 45, 40, height - 40
+        vmax = max(1e-6, *(max(v) for v in values)) * 1.15
+        cv2.putText(img, title, (x0, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.line(img, (x0, y0), (x0, y1), (0, 0, 0), 1)
+        cv2.line(img, (x0, y1), (p * pw + pw - 10, y1), (0, 0, 0), 1)
+        cv2.putText(
+            img, f"{vmax / 1.15:.3g} mm", (x0 - 42, y0 + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA
+        )
+        group = (pw - 70) / max(1, len(values))
+        for i, v in enumerate(values):
+            for a in range(3):
+                bx = int(x0 + 8 + i * group + a * (group - 10) / 3)
+                bh = int((y1 - y0) * v[a] / vmax)
+                cv2.rectangle(img, (bx, y1 - bh), (bx + int((group - 14) / 3), y1), colours[a], -1)
+            cv2.putText(
+                img,
+                f"h{i + 1}",
+                (int(x0 + 8 + i * group + group / 3), y1 + 16),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.4,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
+    for a, name in enumerate("xyz"):
+        cv2.putText(
+            img, name, (width - 70 + a * 20, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colours[a], 2, cv2.LINE_AA
+        )
+    return img

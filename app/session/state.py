@@ -1,0 +1,148 @@
+"""The state the session's parts share, and its snapshot for the UI (`SessionStatus`).
+
+`SessionState` declares every attribute `app.session.core.Session.__init__` sets, so that each part
+(`steps`, `motion`, `guidance`, `runner`, `reports`) reads the same names; it holds the few helpers
+they all use. Frames: W world, B nominal base, E end effector, C camera, T datum marker.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from robot import job, track
+
+if TYPE_CHECKING:
+    from app.session.guidance import LiveView
+    from app.station.scenario import Scenario
+    from app.station.station import StationThread
+    from app.teleop.loop import TeleopLoop
+    from robot.kinematics import TriMule
+    from robot.track import Deviation
+
+
+@dataclass(frozen=True)
+class SessionStatus:
+    """A snapshot of the session for the UI.
+
+    Attributes:
+        station: current track station.
+        scenario: label of the deviation in force ("case-a", "random seed 7", "typed", ...).
+        steps: step key -> done.
+        calibration: where X came from, or None.
+        busy: name of the long step running, or None.
+    """
+
+    station: int
+    scenario: str
+    steps: dict[str, bool]
+    calibration: str | None
+    busy: str | None
+
+
+class SessionState:
+    """The session's shared state (set by `Session.__init__`) and the helpers every part uses.
+
+    Guarded by ``_lock`` where a step worker and the UI threads both touch it; the measurement
+    fields (``_capture`` .. ``_preview``) are reset together by `_reset_measurement`.
+    """
+
+    scenario: Scenario
+    robot: TriMule
+    teleop: TeleopLoop
+    camera: Any
+    """The station's camera model (intrinsics, ``fovy_deg``)."""
+    _station: StationThread
+    """The simulated station, on its own render thread (MuJoCo renders from one thread only)."""
+    _station_index: int
+    _deviation: Deviation
+    """The hidden base deviation D in force (true base = nominal base @ D)."""
+    _deviation_label: str
+    _steps: ThreadPoolExecutor
+    """One-worker pool for the long steps (calibration, auto-align, Table V)."""
+    _lock: threading.RLock
+    _busy: str | None
+    _abort: threading.Event
+    _listeners: list[Callable[[], None]]
+    _log_path: Path | None
+    _log: list[dict[str, Any]]
+    _calibration: Any
+    """The hand-eye result (``.X`` = T_E_C, 4x4, m) or None."""
+    _calibration_source: str | None
+    _calibration_file: Path
+    _live_detected: bool
+    _table_v: dict[str, Any] | None
+    _capture: Any
+    _truth: Any
+    _detection: Any
+    _estimate: Any
+    _compensation: Any
+    _preview: dict[str, Any] | None
+
+    _live_cache: tuple[Any, LiveView] | None = None
+    """(teleop joints, station, deviation, calibration source) -> the frame rendered for them."""
+    _estop_pending = False
+    """Set by `estop` until the teleop loop's next snapshot shows the latch (at most one tick)."""
+    _deadman = False
+    """The UI's enable (deadman) as the session holds it."""
+    _last_message = ""
+    """Result or error of the last long step, shown in the workflow status."""
+    _aligned = False
+    """Auto-align finished at the current station and deviation."""
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` after every change of workflow state (from the changing thread)."""
+        self._listeners.append(callback)
+
+    def _changed(self) -> None:
+        for cb in list(self._listeners):
+            cb()
+
+    def _reset_measurement(self) -> None:
+        self._capture = None
+        self._truth = None
+        self._estimate = None
+        self._compensation = None
+        self._preview = None
+
+    def status(self) -> SessionStatus:
+        with self._lock:
+            steps = {
+                "station": True,
+                "guide": self._live_detected or self._capture is not None,
+                "calibration": self._calibration is not None,
+                "align": False,
+                "capture": self._capture is not None,
+                "estimate": self._estimate is not None,
+                "compensate": self._compensation is not None,
+                "preview": self._preview is not None,
+            }
+            steps["align"] = bool(getattr(self, "_aligned", False))
+            return SessionStatus(
+                station=self._station_index,
+                scenario=self._deviation_label,
+                steps=steps,
+                calibration=self._calibration_source,
+                busy=self._busy,
+            )
+
+    def datum_pose_W(self) -> np.ndarray:
+        """Pose of the current station's primary datum T in W (the workpiece is fixed: true = nominal)."""
+        return job.T_W_P @ job.T_P_datum(self._station_index, 0)
+
+    def T_B_T_nominal(self) -> np.ndarray:
+        """Where the nominal model puts the primary datum in the (nominal) base frame B."""
+        return np.linalg.inv(track.T_W_B_nominal(self._station_index)) @ self.datum_pose_W()
+
+    def _calibration_X(self) -> np.ndarray | None:
+        """The calibrated hand-eye X = T_E_C (4x4), or None."""
+        cal = self._calibration
+        if cal is None:
+            return None
+        return np.asarray(getattr(cal, "X", cal), dtype=float)

@@ -1,0 +1,273 @@
+"""The workflow steps with their precondition checks, and `StepError` (what a refused step raises).
+
+Each step checks its preconditions first; a missing one raises `StepError` whose message names
+it, and nothing changes. Steps: capture -> estimate T_B_T -> compensate (M) -> preview, the hand-eye
+calibration (run or load) and the Table V study; guidance and auto-align are in `guidance`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from app.session.state import SessionState
+from robot import job
+
+STEPS = ("station", "guide", "calibration", "align", "capture", "estimate", "compensate", "preview")
+"""Workflow steps in order (keys of `SessionStatus.steps`)."""
+
+STEP_TITLES = {
+    "station": "Move to station",
+    "guide": "Guide the camera to the marker",
+    "table_v": "Table V study",
+    "calibration": "Calibrate hand-eye / load calibration",
+    "align": "Auto-align (optional)",
+    "capture": "Capture marker",
+    "estimate": "Estimate pose",
+    "compensate": "Compensate",
+    "preview": "Preview",
+}
+
+
+class StepError(Exception):
+    """A workflow step refused to run: a precondition is missing. Nothing was changed.
+
+    Attributes:
+        step: the step that was asked for (a `STEPS` key, or "jog", "reset", ...).
+        missing: short name of the missing precondition ("calibration", "marker_in_view",
+            "estop_clear", "capture", ...).
+    """
+
+    def __init__(self, step: str, missing: str, message: str) -> None:
+        super().__init__(message)
+        self.step = step
+        self.missing = missing
+
+
+class Preconditions(SessionState):
+    """The checks a step makes before it changes anything (each raises `StepError`)."""
+
+    def _require_idle(self, step: str) -> None:
+        if self._busy is not None:
+            raise StepError(step, "idle", f"{self._busy} is running; wait for it or press E-STOP.")
+
+    def estop_latched(self) -> bool:
+        """True while the e-stop is latched (from the UI, or a SpaceMouse e-stop button)."""
+        if self.teleop.state().estopped:
+            self._estop_pending = False
+            return True
+        return self._estop_pending
+
+    def _require_estop_clear(self, step: str) -> None:
+        if self.estop_latched():
+            raise StepError(step, "estop_clear", "The e-stop is latched: click Reset e-stop first.")
+
+    def _require_motion(self, step: str) -> None:
+        self._require_estop_clear(step)
+        self._require_idle(step)
+        if not self._deadman:
+            raise StepError(step, "deadman", "Motion needs the deadman: tick Enable motion (deadman) first.")
+
+    def _require_calibration(self, step: str) -> np.ndarray:
+        X = self._calibration_X()
+        if X is None:
+            raise StepError(
+                step,
+                "calibration",
+                f"{STEP_TITLES.get(step, step)} needs the hand-eye calibration X: "
+                "click Calibrate hand-eye or Load calibration first.",
+            )
+        return X
+
+
+class WorkflowSteps(Preconditions):
+    """Capture, estimate, compensate, preview; hand-eye calibration; the Table V study."""
+
+    def capture(self) -> str:
+        """Capture the marker view (image, depth, controller T_B_E); refused unless the marker is in view."""
+        from vision.detect import detect_marker
+        from vision.exceptions import RefusedView
+
+        self._require_idle("capture")
+        s = self.teleop.state()
+        if s.moving or s.target is not None:
+            raise StepError("capture", "robot_still", "Capture marker: the robot is still moving; wait until it stops.")
+        capture, truth = self._capture_now(with_truth=True)
+        try:
+            detection = detect_marker(
+                capture.rgb, capture.camera, expected_px=self._expected_px(capture.T_B_E, capture.camera)
+            )
+        except RefusedView as exc:
+            raise StepError(
+                "capture",
+                "marker_in_view",
+                f"Capture marker: the marker is not in view ({exc}). "
+                "Guide the camera to it (the camera panel shows where) and try again.",
+            ) from None
+        with self._lock:
+            self._reset_measurement()
+            self._capture, self._truth, self._detection = capture, truth, detection
+        q = detection.quality
+        self._record("capture", "ok", f"{q.circles_found}/{q.circles_expected} circles")
+        self._changed()
+        return f"Captured: {q.circles_found}/{q.circles_expected} circles identified. Estimate pose next."
+
+    def estimate(self) -> str:
+        """Estimate the datum pose T_B_T = T_B_E · X · T_C_T from the capture (PnP, eccentricity-corrected)."""
+        from app.workflow import measure_datum
+        from vision.exceptions import RefusedView
+
+        self._require_idle("estimate")
+        if self._capture is None:
+            raise StepError(
+                "estimate", "capture", "Estimate pose needs a captured marker view: click Capture marker first."
+            )
+        X = self._require_calibration("estimate")
+        try:
+            m = measure_datum(self._capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
+        except RefusedView as exc:
+            raise StepError(
+                "estimate",
+                "good_view",
+                f"Estimate pose refused the view ({exc}). Auto-align or re-guide, then capture again.",
+            ) from None
+        with self._lock:
+            self._estimate, self._compensation, self._preview = m, None, None
+        self._record("estimate", "ok", _pose_text(m.T_B_T))
+        self._changed()
+        return "Datum pose estimated. Compensate next."
+
+    def compensate(self) -> str:
+        """Best-fit M from the nominal and measured marker points (paper eq. 8) and the compensated path."""
+        from app.workflow import compensated_trajectory, fit_compensation
+
+        self._require_idle("compensate")
+        if self._estimate is None:
+            raise StepError(
+                "compensate", "estimate", "Compensate needs an estimated datum pose: click Estimate pose first."
+            )
+        fit = fit_compensation([self._estimate])
+        path = compensated_trajectory(self._station_index, fit.M)
+        with self._lock:
+            self._compensation = (fit, path)
+        self._record("compensate", "ok", f"rms {fit.rms * 1e3:.4f} mm")
+        self.preview(_internal=True)
+        return f"M computed: best-fit residual rms {fit.rms * 1e3:.4f} mm, max {fit.max * 1e3:.4f} mm. Preview shown."
+
+    def preview(self, *, _internal: bool = False) -> str:
+        """Paths (theoretical, uncompensated, compensated) and per-hole errors scored against ground truth."""
+        from app.workflow import executed_in_world, score_case, theoretical_trajectory
+
+        if self._compensation is None:
+            raise StepError("preview", "compensation", "Preview needs the compensation: click Compensate first.")
+        fit, path = self._compensation
+        k = self._station_index
+        labels, theory_B = theoretical_trajectory(k)
+        score = score_case(k, fit.M, self._truth)
+        intended_W = np.array([self.datum_pose_W() @ w.T_T_E for w in job.drilling_trajectory(k)])
+        paths = {
+            "theoretical": intended_W[:, :3, 3],
+            "uncompensated": executed_in_world(theory_B, self._truth)[:, :3, 3],
+            "compensated": executed_in_world(path, self._truth)[:, :3, 3],
+        }
+        drill = [i for i, label in enumerate(labels) if label.endswith("drill")]
+        with self._lock:
+            self._preview = {"score": score, "paths": paths, "holes": {n: p[drill] for n, p in paths.items()}}
+        self._record("preview", "ok", json.dumps(score.as_dict()))
+        self._changed()
+        worst = max(max(h.after_mm) for h in score.holes)
+        before = max(max(h.before_mm) for h in score.holes)
+        return f"Preview: worst hole error after compensation {worst:.4f} mm (before {before:.2f} mm)."
+
+    def preview_paths(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]] | None:
+        """(paths_W, holes_W) of the preview for the 3D scene, or None."""
+        p = self._preview
+        return None if p is None else (p["paths"], p["holes"])
+
+    def calibrate(self, *, wait: bool = False) -> str:
+        """Automatic hand-eye calibration in the simulated station (`app.calibration`), AX = XB.
+
+        The routine is a robot program in its own simulated station with the same scene (poses
+        planned with rotations about two axes, five OpenCV methods, degeneracy refused); the
+        operator's robot does not move. The result replaces X and invalidates later steps.
+        """
+        self._require_estop_clear("calibration")
+        try:
+            from app.calibration import calibrate_in_station
+        except ImportError:
+            raise StepError(
+                "calibration",
+                "calibration_routine",
+                "Calibrate hand-eye is not available yet in this build: "
+                "use Load calibration (a file from `trimule calibrate`).",
+            ) from None
+
+        def run() -> str:
+            result = calibrate_in_station(seed=self.scenario.seed)
+            with self._lock:
+                self._calibration, self._calibration_source = result, "calibrated in this session"
+                self._estimate = self._compensation = self._preview = None
+            self._record("calibration", "ok", result.summary())
+            return "Hand-eye calibrated: " + result.summary()
+
+        future = self._run_long("Calibrate hand-eye", run)
+        return future.result() if wait else "Hand-eye calibration started (10-15 views in the simulated station)."
+
+    def load_calibration(self, path: Path | str | None = None) -> str:
+        """Load X from a calibration file (default `DEFAULT_CALIBRATION`, written by `trimule calibrate`)."""
+        from vision.exceptions import CalibrationFileError
+        from vision.handeye import load_calibration
+
+        self._require_idle("calibration")
+        p = Path(path) if path is not None else self._calibration_file
+        if not p.is_file():
+            raise StepError(
+                "calibration",
+                "calibration_file",
+                f"No calibration file at {p}: run `trimule calibrate --out {p}` or click Calibrate hand-eye.",
+            )
+        try:
+            result = load_calibration(p)
+        except CalibrationFileError as exc:
+            raise StepError("calibration", "calibration_file", f"Calibration file {p} refused: {exc}") from None
+        with self._lock:
+            self._calibration, self._calibration_source = result, f"loaded from {p}"
+            self._estimate = self._compensation = self._preview = None
+        self._record("calibration", "loaded", str(p))
+        self._changed()
+        return f"Calibration loaded from {p} ({result.method}, {len(result.T_B_E)} samples)."
+
+    def run_table_v(self, views: int = 10, *, wait: bool = False) -> str:
+        """The paper's Table V study (`app.experiments.run_table_v`) for the current station and
+        deviation, from ``views`` perspectives, in its own simulated station; results beside the paper's."""
+        from app.experiments import run_table_v
+        from app.station import Scenario, ViewOptions
+
+        X = self._require_calibration("table_v")
+        if not 1 <= int(views) <= 50:
+            raise StepError("table_v", "valid_views", f"Table V views must be 1..50, got {views}")
+        sc = self.scenario
+        study = Scenario(
+            name=f"table-v-S{self._station_index}",
+            station=self._station_index,
+            seed=sc.seed,
+            deviation=self._deviation,
+            camera=sc.camera,
+            views=ViewOptions(count=int(views), distance_m=sc.views.distance_m, max_tilt_deg=sc.views.max_tilt_deg),
+        )
+
+        def run() -> str:
+            result = run_table_v(study, X, sc.seed).as_dict()
+            with self._lock:
+                self._table_v = result
+            self._record("table_v", "ok", json.dumps(result["mean_error_mm"]))
+            return f"Table V study done over {result['views']} views (see the Scenario tab)."
+
+        future = self._run_long("Table V study", run)
+        return future.result() if wait else f"Table V study started ({views} views)."
+
+
+def _pose_text(T: np.ndarray) -> str:
+    return "position mm " + ", ".join(f"{v * 1e3:.3f}" for v in T[:3, 3])
