@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from app.ui.browser import chromium_context, chromium_path
+from vision.marker import marker_svg
 
 pytestmark = pytest.mark.browser
 
@@ -149,6 +150,9 @@ def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibrati
             page.get_by_role("button", name="Download CSV").click()
         csv_text = Path(download.value.path()).read_text()
         assert csv_text.startswith("hole,before_x_mm") and len(csv_text.splitlines()) == 6
+        with page.expect_download() as download:
+            page.get_by_role("button", name="Printable marker (SVG)").click()
+        assert Path(download.value.path()).read_text() == marker_svg()
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "ui_workflow.png"))
 

@@ -157,7 +157,12 @@ class ClientPanel:
         with tabs.add_tab("Results", viser.Icon.TABLE):
             self._results_md = gui.add_markdown("")
             self._plot = gui.add_image(np.full((8, 8, 3), 255, np.uint8), format="png", visible=False)
-            for label, kind_ in (("Download JSON", "json"), ("Download CSV", "csv"), ("Download plot", "png")):
+            for label, kind_ in (
+                ("Download JSON", "json"),
+                ("Download CSV", "csv"),
+                ("Download plot", "png"),
+                ("Printable marker (SVG)", "marker"),
+            ):
                 gui.add_button(label).on_click(lambda _, k=kind_: self._download(k))
             for name in FRAME_NAMES:
                 box = gui.add_checkbox(f"Frame {name}", True)
@@ -244,6 +249,7 @@ class ClientPanel:
 
     def _download(self, kind: str) -> None:
         from app.session import StepError
+        from vision.marker import marker_svg
 
         session = self._app.session
         try:
@@ -251,6 +257,8 @@ class ClientPanel:
                 payload, name = session.results_json().encode(), "trimule-results.json"
             elif kind == "csv":
                 payload, name = session.results_csv().encode(), "trimule-results.csv"
+            elif kind == "marker":  # the true-scale target, as `trimule marker` writes it
+                payload, name = marker_svg().encode(), "trimule-marker.svg"
             else:
                 payload, name = session.plot_png(), "trimule-errors.png"
         except StepError as exc:
