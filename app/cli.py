@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="bind address; anything but loopback requires a token")
     s.add_argument("--port", type=_port, default=8080)
     s.add_argument("--scenario", help="scenario TOML to start with (default: the embedded scene)")
+    s.add_argument("--calibration", help="hand–eye calibration file to load (default: ./calibration.json)")
+    s.add_argument("--log", help="session log to keep (JSON, rewritten atomically after every step)")
     s.add_argument("--headless", action="store_true", help="run guide → capture → estimate → compensate, print it")
 
     e = sub.add_parser("experiments", help="the paper's Tables II–V, headless, beside the published values")
@@ -78,13 +80,15 @@ def _parser() -> argparse.ArgumentParser:
 
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "serve":
+        if args.calibration and not os.path.isfile(args.calibration):
+            raise FileNotFoundError(f"--calibration {args.calibration}: no such file (trimule calibrate writes one)")
         if args.headless:
             from app.headless import run_headless
 
-            return run_headless(args.scenario)
+            return run_headless(args.scenario, calibration=args.calibration)
         from app.ui.server import serve
 
-        serve(host=args.host, port=args.port, scenario=args.scenario)
+        serve(host=args.host, port=args.port, scenario=args.scenario, log=args.log, calibration=args.calibration)
         return 0
     if args.command == "experiments":
         from app.experiments import run_experiments

@@ -48,9 +48,10 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, out=sys.std
     return session.results()
 
 
-def run_headless(scenario: str | None = None, *, json_path: str | None = None) -> int:
+def run_headless(scenario: str | None = None, *, json_path: str | None = None, calibration: str | None = None) -> int:
     """Entry point for ``trimule serve --headless [--scenario FILE]``: 0 on success, 2 on a refused step."""
-    with Session(scenario=Path(scenario) if scenario else None, calibration_path=DEFAULT_CALIBRATION) as session:
+    calibration_path = Path(calibration) if calibration else DEFAULT_CALIBRATION
+    with Session(scenario=Path(scenario) if scenario else None, calibration_path=calibration_path) as session:
         try:
             results = run_workflow(session)
         except StepError as exc:

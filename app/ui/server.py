@@ -237,7 +237,13 @@ class AppServer:
         return time.perf_counter()
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None, log: str | None = None) -> None:
+def serve(
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    scenario: str | None = None,
+    log: str | None = None,
+    calibration: str | None = None,
+) -> None:
     """Run the browser app until Ctrl-C (the `trimule serve` command).
 
     Args:
@@ -246,10 +252,15 @@ def serve(host: str = "127.0.0.1", port: int = 8080, scenario: str | None = None
         port: TCP port (viser moves to the next free one if it is taken; the printed URL is right).
         scenario: a scenario TOML; None starts the embedded default scene.
         log: optional session log (JSON, rewritten atomically after every step).
+        calibration: hand–eye calibration file to load at start (default ``calibration.json``).
     """
-    from app.session import Session
+    from app.session import DEFAULT_CALIBRATION, Session
 
-    session = Session(scenario=Path(scenario) if scenario else None, log_path=log)
+    session = Session(
+        scenario=Path(scenario) if scenario else None,
+        log_path=log,
+        calibration_path=Path(calibration) if calibration else DEFAULT_CALIBRATION,
+    )
     app = AppServer(session, host=host, port=port)
     print(f"trimule-vision is up: {app.url}", flush=True)
     if app.gate.required:
