@@ -51,26 +51,14 @@ def render_marker_view(
         texture_m_per_px: texture resolution in metres per texture pixel.
         background: grey level outside the plate.
     """
-    s = int(supersample)
-    if s < 1:
-        raise InputError(f"supersample must be >= 1, got {supersample}")
-    if T_C_T[2, 3] <= 0:
-        raise InputError("render_marker_view: the marker origin must be in front (z_C > 0)")
-    tex = _texture(layout, float(texture_m_per_px))
-    # output pixel u ← s·u + (s−1)/2 at high resolution
-    S = np.array([[s, 0.0, (s - 1) / 2], [0.0, s, (s - 1) / 2], [0.0, 0.0, 1.0]])
-    H = S @ plane_homography(camera.K, T_C_T) @ tex.pixel_to_marker
-    hi = cv2.warpPerspective(
-        tex.image,
-        H,
-        (camera.width * s, camera.height * s),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=int(background),
+    return render_markers_view(
+        [T_C_T],
+        camera,
+        layout=layout,
+        supersample=supersample,
+        texture_m_per_px=texture_m_per_px,
+        background=background,
     )
-    if s == 1:
-        return hi
-    return cv2.resize(hi, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
 
 
 def look_at_pose(
@@ -123,7 +111,7 @@ def render_markers_view(
     hi = np.full((camera.height * s, camera.width * s), int(background), dtype=np.uint8)
     for T_C_T in T_C_Ts:
         if T_C_T[2, 3] <= 0:
-            raise InputError("render_markers_view: every marker origin must be in front (z_C > 0)")
+            raise InputError("render_marker(s)_view: every marker origin must be in front (z_C > 0)")
         H = S @ plane_homography(camera.K, T_C_T) @ tex.pixel_to_marker
         cv2.warpPerspective(
             tex.image, H, (hi.shape[1], hi.shape[0]), dst=hi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT
