@@ -215,6 +215,25 @@ class PoseEstimate:
         return np.sqrt(np.diag(self.covariance)[:3])
 
 
+def _single_solution(
+    T: np.ndarray, method: str, residuals_px: np.ndarray, *, normal_C: np.ndarray, points_C: np.ndarray | None = None
+) -> PoseEstimate:
+    """A `PoseEstimate` of a method with one solution, no covariance and no eccentricity model."""
+    return PoseEstimate(
+        T_C_T=T,
+        method=method,
+        residuals_px=residuals_px,
+        rms_px=_rms(residuals_px),
+        covariance=None,
+        tilt_rad=_tilt(T),
+        ambiguity_ratio=math.inf,
+        T_C_T_alt=None,
+        eccentricity_px=np.zeros_like(residuals_px),
+        normal_C=normal_C,
+        points_C=points_C,
+    )
+
+
 def _rms(res: np.ndarray) -> float:
     r = res.reshape(-1)
     return math.sqrt(float(r @ r) / len(res))
@@ -388,19 +407,7 @@ def pose_from_depth(
     n /= np.linalg.norm(n)
     res = camera.K @ (T[:3, :3] @ layout.points_3d.T + T[:3, 3:4])
     res_px = px - (res[:2] / res[2]).T
-    return PoseEstimate(
-        T_C_T=T,
-        method="depth",
-        residuals_px=res_px,
-        rms_px=float(np.sqrt(np.mean(np.sum(res_px**2, axis=1)))),
-        covariance=None,
-        tilt_rad=_tilt(T),
-        ambiguity_ratio=math.inf,
-        T_C_T_alt=None,
-        eccentricity_px=np.zeros_like(px),
-        normal_C=n,
-        points_C=pts,
-    )
+    return _single_solution(T, "depth", res_px, normal_C=n, points_C=pts)
 
 
 @dataclass(frozen=True)
@@ -666,15 +673,4 @@ def stock_baseline(
     T = _rt_to_T(r, t)
     proj, _ = cv2.projectPoints(layout.points_3d, r, t, camera.K, camera.dist_array)
     res = img - proj.reshape(-1, 2)
-    return PoseEstimate(
-        T_C_T=T,
-        method="stock",
-        residuals_px=res,
-        rms_px=float(np.sqrt(np.mean(np.sum(res**2, axis=1)))),
-        covariance=None,
-        tilt_rad=_tilt(T),
-        ambiguity_ratio=math.inf,
-        T_C_T_alt=None,
-        eccentricity_px=np.zeros_like(img),
-        normal_C=T[:3, 2].copy(),
-    )
+    return _single_solution(T, "stock", res, normal_C=T[:3, 2].copy())
