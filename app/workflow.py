@@ -261,16 +261,16 @@ def score_marker(m: DatumMeasurement, truth: GroundTruth, layout: MarkerLayout =
 def bench_vision(quick: bool) -> dict[str, float]:
     """``detect_pose_ms`` (one 512² frame, detection + PnP), beside the stock OpenCV baseline, and
     ``capture_to_compensation_ms`` (rendered frame → compensated trajectory)."""
+    from app.calibration import T_E_C_DESIGN  # timing does not depend on X: the drawing value will do
     from app.station import SimStation
     from app.station.planning import plan_look_at
-    from robot.camera_mount import T_E_C_MOUNT  # bench only: a known X to frame the view
     from vision.pose import stock_baseline
 
+    X = np.asarray(T_E_C_DESIGN)
     with SimStation(0, seed=1) as station:
-        plan = plan_look_at(T_B_T_nominal(0), MEASURING_DISTANCE, MEASURING_TILT, math.pi, T_E_C_MOUNT)
+        plan = plan_look_at(T_B_T_nominal(0), MEASURING_DISTANCE, MEASURING_TILT, math.pi, X)
         station.set_joints(plan.joints)
         capture = station.capture()
-    X = np.asarray(T_E_C_MOUNT)
     reps = 20 if quick else 100
 
     def timed(fn) -> float:
