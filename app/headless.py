@@ -1,7 +1,8 @@
 """`trimule serve --headless`: the browser workflow scripted, no browser (same `app.session.Session`).
 
-guide (from the nominal model) → calibrate or load X → auto-align → capture → estimate → compensate
-→ preview, printing each step's message and the per-hole error table; the scripted operator holds
+calibrate or load X → for each datum of the plate (primary, then secondary): guide (from the
+nominal model) → auto-align → capture → estimate; then compensate (one M over both datums) →
+preview, printing each step's message and the per-hole error table; the scripted operator holds
 the deadman throughout, so every motion still goes through the teleop loop's limits.
 """
 
@@ -13,9 +14,13 @@ from pathlib import Path
 
 from app.session import DEFAULT_CALIBRATION, Session, StepError
 
+HEADLESS_DATUMS = (0, 1)
+"""The datums measured before compensating: primary and secondary (`robot.job.T_P_datum`)."""
+
 
 def run_workflow(session: Session, *, calibrate: bool | None = None, out=sys.stdout) -> dict:
-    """Drive one session through the whole workflow; returns `Session.results`.
+    """Drive one session through the whole workflow, measuring every datum of `HEADLESS_DATUMS`;
+    returns `Session.results`.
 
     Args:
         session: a fresh session (its scenario decides station and deviation).
@@ -36,10 +41,12 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, out=sys.std
         say(session.calibrate(wait=True))
     session.set_deadman(True)
     try:
-        say(session.guide_from_model())
-        say(session.auto_align(wait=True))
-        say(session.capture())
-        say(session.estimate())
+        for datum in HEADLESS_DATUMS:
+            say(session.select_datum(datum))
+            say(session.guide_from_model())
+            say(session.auto_align(wait=True))
+            say(session.capture())
+            say(session.estimate())
         say(session.compensate())
     finally:
         session.set_deadman(False)

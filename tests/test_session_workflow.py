@@ -1,5 +1,6 @@
 """The operator session without a browser: preconditions refuse and change nothing; the whole
-workflow compensates to < 0.1 mm; results export as JSON, CSV and PNG; the log is written atomically."""
+workflow compensates to < 0.1 mm; both datums of a plate fit one M; results export as JSON, CSV and
+PNG; the log is written atomically."""
 
 from __future__ import annotations
 
@@ -138,6 +139,53 @@ def test_workflow_compensates_below_0_1_mm_and_exports(s1_session: Session, cal_
     assert max(max(h["after_mm"]) for h in s.results()["holes"]) < 0.1
 
 
+def _measure_datum(session: Session, datum: int) -> str:
+    """Choose a datum, aim at it from the nominal model, auto-align, capture and estimate it."""
+    session.select_datum(datum)
+    session.guide_from_model()
+    assert "Auto-align done" in session.auto_align(wait=True)
+    assert f"datum {datum}" in session.capture()
+    return session.estimate()
+
+
+def _worst_after_mm(session: Session) -> float:
+    return max(max(h["after_mm"]) for h in session.results()["holes"])
+
+
+def test_two_datums_fit_one_m_and_a_station_move_clears_them(cal_path: Path) -> None:
+    """Primary then secondary datum: one M over 40 circle centres, no worse than the primary alone;
+    re-estimating a datum replaces it; another station starts with no datums."""
+    sc = Scenario(name="case-a", station=0, seed=7, deviation=PAPER_CASES["case-a"])
+    with Session(sc, calibration_path=cal_path, spacemouse=False) as s:
+        s.set_deadman(True)
+        with pytest.raises(StepError) as info:
+            s.select_datum(2)
+        assert info.value.missing == "valid_datum" and s.status().datum == 0
+        assert "datum 1 (secondary)" in _measure_datum(s, 0)  # the message offers the other datum
+        assert "M from 1 datum (0 primary), 20 points" in s.compensate()
+        single = _worst_after_mm(s)
+        _measure_datum(s, 1)
+        assert s.status().estimated_datums == (0, 1) and s.status().steps["compensate"] is False
+        assert "M from 2 datums (0 primary, 1 secondary), 40 points" in s.compensate()
+        fit, _ = s._compensation
+        assert len(fit.distances) == 40
+        two = _worst_after_mm(s)
+        assert two <= single and two < 0.02, (single, two)
+        assert s.results()["orientation_after_deg"] < 0.01
+        doc = json.loads(s.results_json())
+        assert doc["compensation"]["datums"] == [0, 1] and [e["datum"] for e in doc["estimates"]] == [0, 1]
+        assert "40 points" in s.estimate_md() and s.estimate_md().count("Datum T in B") == 2
+        s.capture()  # datum 1 again: its estimate is replaced, not added
+        s.estimate()
+        assert s.status().estimated_datums == (0, 1)
+        assert "M from 2 datums (0 primary, 1 secondary), 40 points" in s.compensate()
+        s.move_to_station(3)
+        assert s.status().estimated_datums == () and s.status().datum == 1  # the choice stays
+        with pytest.raises(StepError) as info:
+            s.compensate()
+        assert info.value.missing == "estimate"
+
+
 def test_deviation_choices_and_station_moves(s1_session: Session) -> None:
     s = s1_session
     assert "case-a" in s.set_deviation("case-a")
@@ -165,6 +213,8 @@ def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pyt
     assert main(["serve", "--headless", "--scenario", str(scenario)]) == 0
     out = capsys.readouterr().out
     assert "station S2" in out and "Auto-align done" in out and "Errors per hole" in out
+    assert "Auto-align done after" in out.split("datum 1 (secondary)", 1)[1]  # both datums measured
+    assert "M from 2 datums (0 primary, 1 secondary), 40 points" in out
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["worst_after_mm"] < 0.1 and summary["orientation_after_deg"] < 0.01
 

@@ -219,8 +219,11 @@ def test_failing_steps_show_the_message_and_the_next_step_works(playwright_insta
             assert app.session.teleop.state().tool_tip_B == tip0
             page.get_by_role("button", name="Reset e-stop").click()
             wait_text(page, r"^E-stop reset")
-            page.get_by_role("checkbox", name="Enable motion (deadman)").uncheck()
-            page.get_by_role("checkbox", name="Enable motion (deadman)").check()
+            from playwright.sync_api import expect
+
+            deadman = page.get_by_role("checkbox", name="Enable motion (deadman)")
+            expect(deadman).not_to_be_checked()  # the reset released the enable (the panel mirrors it)
+            deadman.check()
             jog_until_in_view(page, app)
             assert app.session.teleop.state().tool_tip_B != tip0
             tab(page, "Workflow")

@@ -4,7 +4,7 @@ The live view renders the ideal camera at the teleop pose, detects the marker an
 when the marker is not (wholly) in view, the nominal model says where it is (an arrow and a
 suggested jog). `Guidance.guide_from_model` aims the camera from the nominal model (headless);
 `Guidance.auto_align` is the paper's fine adjustment, closed-loop visual servoing from the
-MEASURED datum.
+MEASURED datum. All of them work on the session's chosen datum (`WorkflowSteps.select_datum`).
 """
 
 from __future__ import annotations
@@ -19,12 +19,13 @@ import numpy as np
 from app.session.steps import STEP_TITLES, Preconditions, StepError
 
 
-def _align_azimuths() -> tuple[float, ...]:
-    """View-tilt directions tried for the primary datum, in order (`app.experiments.DATUM_AZIMUTHS`):
-    each keeps the camera on the side away from the plate's holes and secondary datum."""
+def _align_azimuths(datum: int) -> tuple[float, ...]:
+    """View-tilt directions (rad, in the marker frame) tried for a datum, in order
+    (`app.experiments.DATUM_AZIMUTHS`): each keeps the camera on the side away from the plate's
+    other datum, so that one stays out of the picture."""
     from app.experiments import DATUM_AZIMUTHS
 
-    return tuple(DATUM_AZIMUTHS[0])
+    return tuple(DATUM_AZIMUTHS[datum])
 
 
 ALIGN_TOLERANCE = (0.001, math.radians(0.3))
@@ -55,7 +56,7 @@ class Guidance(Preconditions):
         The live frame is the ideal render (no sensor noise; the capture applies the sensor model).
         """
         state = self.teleop.state()
-        key = (state.joints, self._station_index, self._deviation, self._calibration_source)
+        key = (state.joints, self._station_index, self._deviation, self._calibration_source, self._datum)
         cached = self._live_cache
         if cached is not None and cached[0] == key:
             return cached[1]  # the robot has not moved: the same picture, no render
@@ -86,10 +87,16 @@ class Guidance(Preconditions):
             T_C_T = solve_pnp(det.centres_ideal_px, cam).T_C_T
         except Exception:  # a pose is only decoration here; the capture step judges the view
             T_C_T = None
-        self._live_detected = True
         image = draw_overlay(rgb, det, T_C_T=T_C_T, camera=cam)
+        offset = self._other_datum_offset(state.T_B_E, T_C_T)
+        if offset is not None:  # the plate's other marker, which looks alike
+            self._live_detected = False
+            reason = f"wrong_datum: the marker seen is {offset * 1e3:.0f} mm from {self._datum_label()}, another datum"
+            text = self._guidance(state.T_B_E, image, cam, reason=reason)
+            return LiveView(image=image, in_view=False, guidance_md=text)
+        self._live_detected = True
         q = det.quality
-        text = f"**Marker in view**: {q.circles_found}/{q.circles_expected} circles"
+        text = f"**Marker in view** ({self._datum_label()}): {q.circles_found}/{q.circles_expected} circles"
         if T_C_T is not None:
             dist = float(np.linalg.norm(T_C_T[:3, 3]))
             tilt = math.degrees(math.acos(min(1.0, abs(T_C_T[2, 2]))))
@@ -98,9 +105,22 @@ class Guidance(Preconditions):
                 text += " — *Auto-align* tilts to the 20–40° measuring pose"
         return LiveView(image=image, in_view=True, guidance_md=text + ". Ready to *Capture marker*.")
 
+    def _other_datum_offset(self, T_B_E: np.ndarray, T_C_T: np.ndarray | None) -> float | None:
+        """How far (m) a marker seen at ``T_C_T`` is from the chosen datum's nominal position in B, if
+        farther than `app.workflow.DATUM_MATCH_RADIUS` (then it is another datum); None when it is the
+        chosen one, or when that cannot be told (no calibration or no pose)."""
+        from app.workflow import DATUM_MATCH_RADIUS
+
+        X = self._calibration_X()
+        if X is None or T_C_T is None:
+            return None
+        seen_B = (T_B_E @ X @ T_C_T)[:3, 3]
+        offset = float(np.linalg.norm(seen_B - self.T_B_T_nominal()[:3, 3]))
+        return offset if offset > DATUM_MATCH_RADIUS else None
+
     def _expected_px(self, T_B_E: np.ndarray, cam) -> tuple[float, float] | None:
-        """Where the nominal model images the datum origin (ideal pixels), if calibrated and ahead:
-        the detector then picks that marker when several are complete in view."""
+        """Where the nominal model images the chosen datum's origin (ideal pixels), if calibrated and
+        ahead: the detector then picks that marker when several are complete in view."""
         X = self._calibration_X()
         if X is None:
             return None
@@ -110,7 +130,7 @@ class Guidance(Preconditions):
         return (float(cam.fx * p_C[0] / p_C[2] + cam.cx), float(cam.fy * p_C[1] / p_C[2] + cam.cy))
 
     def _guidance(self, T_B_E: np.ndarray, image: np.ndarray, cam, *, reason: str) -> str:
-        """Where the datum is from the nominal model, drawn as an arrow on ``image`` (in place).
+        """Where the chosen datum is from the nominal model, drawn as an arrow on ``image`` (in place).
 
         With a calibration the camera pose is ``T_B_E @ X``; without one the camera is taken to
         look along the tool axis (the design intent; a few cm off), and the text says so.
@@ -142,7 +162,8 @@ class Guidance(Preconditions):
         ]
         where = "inside the image (partly seen)" if inside else "outside the image (arrow)"
         text = (
-            f"**Marker not in view** ({reason}). Model: it is {where}, {np.hypot(*lateral_B[:2]) * 1e3:.0f} mm "
+            f"**Marker not in view** ({reason}). Model: {self._datum_label()} is {where}, "
+            f"{np.hypot(*lateral_B[:2]) * 1e3:.0f} mm "
             f"off the {'optical axis' if X is not None else 'tool axis'}, {p_C[2] * 1e3:.0f} mm ahead."
         )
         if moves:
@@ -152,7 +173,7 @@ class Guidance(Preconditions):
         return text
 
     def auto_align(self, *, wait: bool = False) -> str:
-        """Closed-loop visual servoing to the measuring pose (paper's fine adjustment).
+        """Closed-loop visual servoing to the measuring pose of the chosen datum (paper's fine adjustment).
 
         Each iteration measures the datum in a fresh image, plans the camera pose at
         `app.workflow.MEASURING_DISTANCE` and `MEASURING_TILT` from the MEASURED datum
@@ -172,25 +193,23 @@ class Guidance(Preconditions):
         return "Auto-align started: the robot moves to the measuring pose (E-STOP aborts)."
 
     def guide_from_model(self, *, wait: bool = True) -> str:
-        """Coarse guidance without an operator (headless): aim the camera at the datum where the
-        NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and tilt,
+        """Coarse guidance without an operator (headless): aim the camera at the chosen datum where
+        the NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and tilt,
         through the teleop loop (speed caps, deadman). Auto-align then refines from the image.
 
         Preconditions: calibration (to aim the camera, not the tool), e-stop clear, deadman held.
         """
         from app.station.planning import plan_look_at
-        from app.workflow import MEASURING_DISTANCE, T_B_T_nominal
+        from app.workflow import MEASURING_DISTANCE, MEASURING_TILT
         from robot.errors import UnreachableError
 
         X = self._require_calibration("guide")
         self._require_motion("guide")
-        from app.workflow import MEASURING_TILT
-
         plan, error = None, None
-        for az in _align_azimuths():
+        for az in _align_azimuths(self._datum):
             try:
                 plan = plan_look_at(
-                    T_B_T_nominal(self._station_index),
+                    self.T_B_T_nominal(),
                     MEASURING_DISTANCE,
                     MEASURING_TILT,
                     az,
@@ -201,12 +220,13 @@ class Guidance(Preconditions):
             except UnreachableError as exc:
                 error = exc
         if plan is None:
-            raise StepError("guide", "reachable_pose", f"Guide: the nominal datum view is out of reach ({error}).")
+            where = f"the nominal view of {self._datum_label()}"
+            raise StepError("guide", "reachable_pose", f"Guide: {where} is out of reach ({error}).")
         self.teleop.set_gizmo_pose(plan.T_B_E)
         if wait:
             self.wait_until_still(timeout=30.0)
-        self._record("guide", "ok", "aimed at the nominal datum")
-        return "Camera aimed at the datum from the nominal model."
+        self._record("guide", "ok", f"aimed at the nominal datum {self._datum}")
+        return f"Camera aimed at {self._datum_label()} from the nominal model."
 
     def _measure_live(self, X: np.ndarray, step: str):
         from app.workflow import measure_datum
@@ -214,12 +234,14 @@ class Guidance(Preconditions):
 
         capture, _ = self._capture_now(with_truth=False)
         try:
-            return measure_datum(capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
+            return measure_datum(
+                capture, X, station=self._station_index, datum=self._datum, T_B_T_expected=self.T_B_T_nominal()
+            )
         except RefusedView as exc:
             raise StepError(
                 step,
                 "marker_in_view",
-                f"{STEP_TITLES[step]}: the marker is not usable in view ({exc}). "
+                f"{STEP_TITLES[step]}: the marker of {self._datum_label()} is not usable in view ({exc}). "
                 "Guide the camera until the whole marker is seen.",
             ) from None
 
@@ -232,7 +254,7 @@ class Guidance(Preconditions):
         plan = None
         for iteration in range(1, 6):
             C_prev = self.teleop.state().joints.C
-            candidates = (azimuth,) if azimuth is not None else _align_azimuths()
+            candidates = (azimuth,) if azimuth is not None else _align_azimuths(measured.datum)
             plan = None
             for az in candidates:
                 try:
@@ -249,10 +271,11 @@ class Guidance(Preconditions):
             if d_pos < ALIGN_TOLERANCE[0] and d_ang < ALIGN_TOLERANCE[1]:
                 with self._lock:
                     self._aligned = True
-                self._record("align", "ok", f"{iteration - 1} moves")
+                self._record("align", "ok", f"datum {measured.datum}: {iteration - 1} moves")
                 return (
                     f"Auto-align done after {iteration - 1} move(s): camera {MEASURING_DISTANCE * 1e3:.0f} mm from "
-                    f"the datum, tilt {math.degrees(MEASURING_TILT):.0f}°. Capture marker next."
+                    f"{self._datum_label(measured.datum)}, tilt {math.degrees(MEASURING_TILT):.0f}°. "
+                    "Capture marker next."
                 )
             self.teleop.set_gizmo_pose(plan.T_B_E)
             self._wait_motion()

@@ -10,13 +10,16 @@ import io
 import json
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from app.session.state import SessionState
 from app.session.steps import STEP_TITLES, STEPS, StepError
+
+if TYPE_CHECKING:
+    from app.workflow import DatumMeasurement
 
 
 class Reports(SessionState):
@@ -33,19 +36,12 @@ class Reports(SessionState):
             }
             if self._capture is not None:
                 out["capture"] = {"circles": self._detection.quality.as_dict(), "T_B_E": _mat(self._capture.T_B_E)}
-            if self._estimate is not None:
-                m = self._estimate
-                out["estimate"] = {
-                    "T_B_T": _mat(m.T_B_T),
-                    "std_translation_mm_C": (m.measurement.pose.std_translation_m * 1e3).tolist(),
-                    "std_rotation_deg_C": np.degrees(m.measurement.pose.std_rotation_rad).tolist(),
-                    "reprojection_rms_px": m.measurement.pose.rms_px,
-                    "tilt_deg": math.degrees(m.measurement.pose.tilt_rad),
-                    "quality": m.measurement.detection.quality.as_dict(),
-                }
+            out["datum"] = self._datum
+            if self._estimates:
+                out["estimates"] = [_estimate_dict(self._estimates[d]) for d in sorted(self._estimates)]
             if self._compensation is not None:
                 fit, _ = self._compensation
-                out["compensation"] = {"M": _mat(fit.M), **fit.report_mm()}
+                out["compensation"] = {"M": _mat(fit.M), "datums": sorted(self._estimates), **fit.report_mm()}
             if self._preview is not None:
                 out.update(self._preview["score"].as_dict())
             if self._table_v is not None:
@@ -97,8 +93,10 @@ class Reports(SessionState):
 
     def steps_md(self) -> str:
         st = self.status()
+        estimated = ", ".join(str(d) for d in st.estimated_datums) or "none"
         lines = [
-            f"**Station S{st.station}** · deviation: {st.scenario} (hidden) · calibration: {st.calibration or '—'}"
+            f"**Station S{st.station}** · deviation: {st.scenario} (hidden) · calibration: {st.calibration or '—'}",
+            f"Working on **{self._datum_label(st.datum)}** · estimated datums: {estimated}",
         ]
         for key in STEPS:
             lines.append(f"{'[x]' if st.steps[key] else '[ ]'} {STEP_TITLES[key]}")
@@ -115,30 +113,11 @@ class Reports(SessionState):
         )
 
     def estimate_md(self) -> str:
-        m = self._estimate
-        if m is None:
-            return ""
-        pose = m.measurement.pose
-        t = m.T_B_T[:3, 3] * 1e3
-        n = m.T_B_T[:3, 2]
-        std_t = pose.std_translation_m * 1e3
-        std_r = np.degrees(pose.std_rotation_rad)
-        q = m.measurement.detection.quality
-        text = (
-            f"**Datum T in B**: ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) mm, "
-            f"normal ({n[0]:.5f}, {n[1]:.5f}, {n[2]:.5f})  \n"
-            f"1σ (camera axes): {std_t[0]:.3f} / {std_t[1]:.3f} / {std_t[2]:.3f} mm, "
-            f"{std_r[0]:.4f} / {std_r[1]:.4f} / {std_r[2]:.4f}°  \n"
-            f"Quality: {q.circles_found}/{q.circles_expected} circles, reprojection rms {pose.rms_px:.3f} px, "
-            f"tilt {math.degrees(pose.tilt_rad):.1f}°, blur σ {q.blur_sigma_px:.2f} px"
-        )
+        """Every estimated datum of the station (pose in B, mm; 1σ; quality), then the fit of M."""
+        parts = [_estimate_text(self._estimates[d], self._datum_label(d)) for d in sorted(self._estimates)]
         if self._compensation is not None:
-            fit, _ = self._compensation
-            text += (
-                f"  \n**Best fit M**: residual rms {fit.rms * 1e3:.4f} mm, "
-                f"max {fit.max * 1e3:.4f} mm over {len(fit.distances)} points"
-            )
-        return text
+            parts.append(f"**Best fit**: {self._fit_text()}")
+        return "  \n".join(parts)
 
     def results_md(self) -> str:
         if self._preview is None:
@@ -175,6 +154,38 @@ class Reports(SessionState):
             + f" | {paper.PAPER_TABLE_V_MEAN_ORIENTATION_DEG:.5f} |",
         ]
         return f"**Table V** ({r.get('views')} views)\n\n" + "\n".join(rows)
+
+
+def _estimate_dict(m: DatumMeasurement) -> dict[str, Any]:
+    """One datum's estimate for `Reports.results`: pose in B (m), 1σ in camera axes (mm, deg), quality."""
+    pose = m.measurement.pose
+    return {
+        "datum": m.datum,
+        "T_B_T": _mat(m.T_B_T),
+        "std_translation_mm_C": (pose.std_translation_m * 1e3).tolist(),
+        "std_rotation_deg_C": np.degrees(pose.std_rotation_rad).tolist(),
+        "reprojection_rms_px": pose.rms_px,
+        "tilt_deg": math.degrees(pose.tilt_rad),
+        "quality": m.measurement.detection.quality.as_dict(),
+    }
+
+
+def _estimate_text(m: DatumMeasurement, label: str) -> str:
+    """One datum's estimate for the Workflow tab: position (mm) and normal in B, 1σ, quality."""
+    pose = m.measurement.pose
+    t = m.T_B_T[:3, 3] * 1e3
+    n = m.T_B_T[:3, 2]
+    std_t = pose.std_translation_m * 1e3
+    std_r = np.degrees(pose.std_rotation_rad)
+    q = m.measurement.detection.quality
+    return (
+        f"**Datum T in B** ({label}): ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) mm, "
+        f"normal ({n[0]:.5f}, {n[1]:.5f}, {n[2]:.5f})  \n"
+        f"1σ (camera axes): {std_t[0]:.3f} / {std_t[1]:.3f} / {std_t[2]:.3f} mm, "
+        f"{std_r[0]:.4f} / {std_r[1]:.4f} / {std_r[2]:.4f}°  \n"
+        f"Quality: {q.circles_found}/{q.circles_expected} circles, reprojection rms {pose.rms_px:.3f} px, "
+        f"tilt {math.degrees(pose.tilt_rad):.1f}°, blur σ {q.blur_sigma_px:.2f} px"
+    )
 
 
 def _mat(T: np.ndarray) -> list[list[float]]:

@@ -16,7 +16,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot import job, track
+from robot import job
+
+DATUM_NAMES = {0: "primary", 1: "secondary"}
+"""The datums of a station's plate (`robot.job.T_P_datum` indices) and what the operator calls them."""
 
 if TYPE_CHECKING:
     from app.session.guidance import LiveView
@@ -37,6 +40,7 @@ class SessionStatus:
         steps: step key -> done.
         calibration: where X came from, or None.
         busy: name of the long step running, or None.
+        datum, estimated_datums: see below.
     """
 
     station: int
@@ -44,13 +48,18 @@ class SessionStatus:
     steps: dict[str, bool]
     calibration: str | None
     busy: str | None
+    datum: int = 0
+    """The datum the guidance, capture and estimate work on (0 primary, 1 secondary)."""
+    estimated_datums: tuple[int, ...] = ()
+    """Datums of the current station estimated so far (they all enter Compensate), ascending."""
 
 
 class SessionState:
     """The session's shared state (set by `Session.__init__`) and the helpers every part uses.
 
     Guarded by ``_lock`` where a step worker and the UI threads both touch it; the measurement
-    fields (``_capture`` .. ``_preview``) are reset together by `_reset_measurement`.
+    fields (``_capture`` .. ``_preview``, with every datum's estimate) are reset together by
+    `_reset_measurement` (station or deviation changed).
     """
 
     scenario: Scenario
@@ -79,10 +88,14 @@ class SessionState:
     _live_detected: bool
     _table_v: dict[str, Any] | None
     _capture: Any
+    """The last capture (of the chosen datum), or None."""
     _truth: Any
+    """Ground truth of the station at the last capture (scores the preview only)."""
     _detection: Any
-    _estimate: Any
+    _estimates: dict[int, Any]
+    """datum -> its `app.workflow.DatumMeasurement` at the current station (the latest replaces)."""
     _compensation: Any
+    """(best fit over every estimated datum, compensated path in B) or None."""
     _preview: dict[str, Any] | None
 
     _live_cache: tuple[Any, LiveView] | None = None
@@ -94,7 +107,9 @@ class SessionState:
     _last_message = ""
     """Result or error of the last long step, shown in the workflow status."""
     _aligned = False
-    """Auto-align finished at the current station and deviation."""
+    """Auto-align finished at the current station, deviation and datum."""
+    _datum = 0
+    """The chosen datum (0 primary, 1 secondary): guidance, auto-align, capture and estimate use it."""
 
     def on_change(self, callback: Callable[[], None]) -> None:
         """Call ``callback()`` after every change of workflow state (from the changing thread)."""
@@ -107,9 +122,14 @@ class SessionState:
     def _reset_measurement(self) -> None:
         self._capture = None
         self._truth = None
-        self._estimate = None
+        self._estimates = {}
         self._compensation = None
         self._preview = None
+
+    @property
+    def _estimate(self) -> Any:
+        """The chosen datum's estimate (`app.workflow.DatumMeasurement`), or None."""
+        return self._estimates.get(self._datum)
 
     def status(self) -> SessionStatus:
         with self._lock:
@@ -119,7 +139,7 @@ class SessionState:
                 "calibration": self._calibration is not None,
                 "align": False,
                 "capture": self._capture is not None,
-                "estimate": self._estimate is not None,
+                "estimate": bool(self._estimates),
                 "compensate": self._compensation is not None,
                 "preview": self._preview is not None,
             }
@@ -130,15 +150,26 @@ class SessionState:
                 steps=steps,
                 calibration=self._calibration_source,
                 busy=self._busy,
+                datum=self._datum,
+                estimated_datums=tuple(sorted(self._estimates)),
             )
 
-    def datum_pose_W(self) -> np.ndarray:
-        """Pose of the current station's primary datum T in W (the workpiece is fixed: true = nominal)."""
-        return job.T_W_P @ job.T_P_datum(self._station_index, 0)
+    def datum_pose_W(self, datum: int = 0) -> np.ndarray:
+        """Pose of a datum T of the current station in W, 4x4 m (default the primary, the drilling
+        path's frame; the workpiece is fixed: true = nominal)."""
+        return job.T_W_P @ job.T_P_datum(self._station_index, datum)
 
-    def T_B_T_nominal(self) -> np.ndarray:
-        """Where the nominal model puts the primary datum in the (nominal) base frame B."""
-        return np.linalg.inv(track.T_W_B_nominal(self._station_index)) @ self.datum_pose_W()
+    def T_B_T_nominal(self, datum: int | None = None) -> np.ndarray:
+        """Where the nominal model puts a datum (default: the chosen one) in the nominal base B, 4x4 m
+        (`app.workflow.T_B_T_nominal`)."""
+        from app.workflow import T_B_T_nominal
+
+        return T_B_T_nominal(self._station_index, self._datum if datum is None else datum)
+
+    def _datum_label(self, datum: int | None = None) -> str:
+        """ "datum 1 (secondary)" for the operator (default: the chosen datum)."""
+        d = self._datum if datum is None else datum
+        return f"datum {d} ({DATUM_NAMES[d]})"
 
     def _calibration_X(self) -> np.ndarray | None:
         """The calibrated hand-eye X = T_E_C (4x4), or None."""
@@ -146,3 +177,20 @@ class SessionState:
         if cal is None:
             return None
         return np.asarray(getattr(cal, "X", cal), dtype=float)
+
+    def _fit_text(self) -> str:
+        """ "M from 2 datums (0 primary, 1 secondary), 40 points, best-fit residual rms … mm, max … mm"
+        for the compensation in force (or "")."""
+        if self._compensation is None:
+            return ""
+        fit, _ = self._compensation
+        datums = sorted(self._estimates)
+        return (
+            f"M from {len(datums)} datum{'s' if len(datums) != 1 else ''} ({datums_text(datums)}), "
+            f"{len(fit.distances)} points, best-fit residual rms {fit.rms * 1e3:.4f} mm, max {fit.max * 1e3:.4f} mm"
+        )
+
+
+def datums_text(datums: list[int]) -> str:
+    """ "0 primary, 1 secondary" (or "none")."""
+    return ", ".join(f"{d} {DATUM_NAMES[d]}" for d in datums) or "none"

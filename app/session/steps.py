@@ -1,7 +1,8 @@
 """The workflow steps with their precondition checks, and `StepError` (what a refused step raises).
 
 Each step checks its preconditions first; a missing one raises `StepError` whose message names
-it, and nothing changes. Steps: capture -> estimate T_B_T -> compensate (M) -> preview, the hand-eye
+it, and nothing changes. Steps: choose the datum -> capture -> estimate T_B_T (per datum; they
+accumulate at a station) -> compensate (one M over every estimated datum) -> preview, the hand-eye
 calibration (run or load) and the Table V study; guidance and auto-align are in `guidance`.
 """
 
@@ -12,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.session.state import SessionState
-from robot import job
+from app.session.state import DATUM_NAMES, SessionState, datums_text
 
 STEPS = ("station", "guide", "calibration", "align", "capture", "estimate", "compensate", "preview")
 """Workflow steps in order (keys of `SessionStatus.steps`)."""
@@ -21,6 +21,7 @@ STEPS = ("station", "guide", "calibration", "align", "capture", "estimate", "com
 STEP_TITLES = {
     "station": "Move to station",
     "guide": "Guide the camera to the marker",
+    "datum": "Choose the datum",
     "table_v": "Table V study",
     "calibration": "Calibrate hand-eye / load calibration",
     "align": "Auto-align (optional)",
@@ -83,7 +84,29 @@ class Preconditions(SessionState):
 
 
 class WorkflowSteps(Preconditions):
-    """Capture, estimate, compensate, preview; hand-eye calibration; the Table V study."""
+    """Datum choice, capture, estimate, compensate, preview; hand-eye calibration; the Table V study."""
+
+    def select_datum(self, datum: int) -> str:
+        """Choose the datum (0 primary, 1 secondary) that guidance, auto-align, capture and estimate
+        work on. Estimates of other datums are kept (Compensate fits them all); the capture and the
+        alignment, made for the previous datum, are dropped.
+
+        Raises:
+            StepError: not a datum of the plate, or a step is running.
+        """
+        self._require_idle("datum")
+        if datum not in DATUM_NAMES:
+            raise StepError("datum", "valid_datum", f"No datum {datum!r}: 0 (primary) or 1 (secondary).")
+        d = int(datum)
+        with self._lock:
+            if d != self._datum:
+                self._capture = self._detection = None
+                self._aligned = False
+            self._datum = d
+        self._record("datum", "ok", str(d))
+        self._changed()
+        done = "already estimated (Estimate replaces it)" if d in self._estimates else "not estimated yet"
+        return f"Working on {self._datum_label()}, {done}. Guide the camera to it."
 
     def capture(self) -> str:
         """Capture the marker view (image, depth, controller T_B_E); refused unless the marker is in view."""
@@ -107,15 +130,18 @@ class WorkflowSteps(Preconditions):
                 "Guide the camera to it (the camera panel shows where) and try again.",
             ) from None
         with self._lock:
-            self._reset_measurement()
             self._capture, self._truth, self._detection = capture, truth, detection
         q = detection.quality
-        self._record("capture", "ok", f"{q.circles_found}/{q.circles_expected} circles")
+        self._record("capture", "ok", f"datum {self._datum}: {q.circles_found}/{q.circles_expected} circles")
         self._changed()
-        return f"Captured: {q.circles_found}/{q.circles_expected} circles identified. Estimate pose next."
+        return (
+            f"Captured: {q.circles_found}/{q.circles_expected} circles identified ({self._datum_label()}). "
+            "Estimate pose next."
+        )
 
     def estimate(self) -> str:
-        """Estimate the datum pose T_B_T = T_B_E · X · T_C_T from the capture (PnP, eccentricity-corrected)."""
+        """Estimate the chosen datum's pose T_B_T = T_B_E · X · T_C_T (4x4 in B, m) from the capture (PnP,
+        eccentricity-corrected). It joins the station's estimates, replacing an earlier one of that datum."""
         from app.workflow import measure_datum
         from vision.exceptions import RefusedView
 
@@ -126,7 +152,13 @@ class WorkflowSteps(Preconditions):
             )
         X = self._require_calibration("estimate")
         try:
-            m = measure_datum(self._capture, X, station=self._station_index, T_B_T_expected=self.T_B_T_nominal())
+            m = measure_datum(
+                self._capture,
+                X,
+                station=self._station_index,
+                datum=self._datum,
+                T_B_T_expected=self.T_B_T_nominal(),
+            )
         except RefusedView as exc:
             raise StepError(
                 "estimate",
@@ -134,27 +166,38 @@ class WorkflowSteps(Preconditions):
                 f"Estimate pose refused the view ({exc}). Auto-align or re-guide, then capture again.",
             ) from None
         with self._lock:
-            self._estimate, self._compensation, self._preview = m, None, None
-        self._record("estimate", "ok", _pose_text(m.T_B_T))
+            self._estimates[m.datum] = m
+            self._compensation = self._preview = None
+            estimated = sorted(self._estimates)
+        self._record("estimate", "ok", f"datum {m.datum}: {_pose_text(m.T_B_T)}")
         self._changed()
-        return "Datum pose estimated. Compensate next."
+        others = [d for d in DATUM_NAMES if d not in estimated]
+        more = f", or choose {self._datum_label(others[0])} and measure it too" if others else ""
+        return (
+            f"Pose of {self._datum_label()} estimated (estimated at S{self._station_index}: "
+            f"{datums_text(estimated)}). Compensate next{more}."
+        )
 
     def compensate(self) -> str:
-        """Best-fit M from the nominal and measured marker points (paper eq. 8) and the compensated path."""
+        """One best-fit M (paper eq. 8, 4x4 in B) from the nominal and measured circle centres of every
+        estimated datum of the station (`app.workflow.fit_compensation`), and the compensated path."""
         from app.workflow import compensated_trajectory, fit_compensation
 
         self._require_idle("compensate")
-        if self._estimate is None:
+        with self._lock:
+            measurements = [self._estimates[d] for d in sorted(self._estimates)]
+        if not measurements:
             raise StepError(
                 "compensate", "estimate", "Compensate needs an estimated datum pose: click Estimate pose first."
             )
-        fit = fit_compensation([self._estimate])
+        fit = fit_compensation(measurements)
         path = compensated_trajectory(self._station_index, fit.M)
         with self._lock:
             self._compensation = (fit, path)
-        self._record("compensate", "ok", f"rms {fit.rms * 1e3:.4f} mm")
+        summary = self._fit_text()
+        self._record("compensate", "ok", summary)
         self.preview(_internal=True)
-        return f"M computed: best-fit residual rms {fit.rms * 1e3:.4f} mm, max {fit.max * 1e3:.4f} mm. Preview shown."
+        return f"M computed: {summary}. Preview shown."
 
     def preview(self, *, _internal: bool = False) -> str:
         """Paths (theoretical, uncompensated, compensated) and per-hole errors scored against ground truth."""
@@ -166,9 +209,8 @@ class WorkflowSteps(Preconditions):
         k = self._station_index
         labels, theory_B = theoretical_trajectory(k)
         score = score_case(k, fit.M, self._truth)
-        intended_W = np.array([self.datum_pose_W() @ w.T_T_E for w in job.drilling_trajectory(k)])
-        paths = {
-            "theoretical": intended_W[:, :3, 3],
+        paths = {  # in W: the nominal path where the planner means it, and where the robot really goes
+            "theoretical": (np.asarray(self._truth.T_W_B_nominal) @ theory_B)[:, :3, 3],
             "uncompensated": executed_in_world(theory_B, self._truth)[:, :3, 3],
             "compensated": executed_in_world(path, self._truth)[:, :3, 3],
         }
@@ -208,7 +250,7 @@ class WorkflowSteps(Preconditions):
             result = calibrate_in_station(seed=self.scenario.seed)
             with self._lock:
                 self._calibration, self._calibration_source = result, "calibrated in this session"
-                self._estimate = self._compensation = self._preview = None
+                self._estimates, self._compensation, self._preview = {}, None, None
             self._record("calibration", "ok", result.summary())
             return "Hand-eye calibrated: " + result.summary()
 
@@ -234,7 +276,7 @@ class WorkflowSteps(Preconditions):
             raise StepError("calibration", "calibration_file", f"Calibration file {p} refused: {exc}") from None
         with self._lock:
             self._calibration, self._calibration_source = result, f"loaded from {p}"
-            self._estimate = self._compensation = self._preview = None
+            self._estimates, self._compensation, self._preview = {}, None, None
         self._record("calibration", "loaded", str(p))
         self._changed()
         return f"Calibration loaded from {p} ({result.method}, {len(result.T_B_E)} samples)."

@@ -41,6 +41,9 @@ TILT_BUTTONS = ("+Rx", "-Rx", "+Ry", "-Ry")
 TEXT_RATE_HZ = 4.0
 """Most updates per second of the guidance and motion status lines while they only change numbers."""
 
+DATUM_CHOICES = {"primary (0)": 0, "secondary (1)": 1}
+"""The Datum dropdown: label -> datum index (`robot.job.T_P_datum`)."""
+
 SCENARIO_KINDS = ("case-a", "case-b", "case-c", "random (seeded)", "typed values", "none")
 
 
@@ -114,6 +117,13 @@ class ClientPanel:
             )
             gui.add_button("Calibrate hand-eye").on_click(self._guarded(session.calibrate))
             gui.add_button("Load calibration").on_click(self._guarded(session.load_calibration))
+            self._datum = gui.add_dropdown(
+                "Datum",
+                tuple(DATUM_CHOICES),
+                initial_value=_datum_choice(session.status().datum),
+                hint="The marker guidance, Auto-align, Capture and Estimate work on; Compensate fits all estimated.",
+            )
+            self._datum.on_update(self._on_datum)
             gui.add_button("Auto-align").on_click(self._guarded(session.auto_align))
             gui.add_button("Capture marker", color="blue").on_click(self._guarded(session.capture))
             gui.add_button("Estimate pose", color="blue").on_click(self._guarded(session.estimate))
@@ -221,6 +231,16 @@ class ClientPanel:
             return
         self._app.session.set_deadman(bool(self._deadman.value))
 
+    def _on_datum(self, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return  # the server set the dropdown (mirroring the session): nothing to do
+        chosen = _datum_choice(self._app.session.status().datum)
+        if not self._require_control():
+            self._datum.value = chosen  # a watcher's choice is undone
+            return
+        self._run(lambda: self._app.session.select_datum(DATUM_CHOICES[self._datum.value]))
+        self._datum.value = _datum_choice(self._app.session.status().datum)  # refused: back to the session's
+
     def _on_estop(self, _: viser.GuiEvent) -> None:
         # Anyone who can see the robot may stop it: an e-stop is never gated on control.
         self._app.session.estop()
@@ -320,6 +340,9 @@ class ClientPanel:
         if not self._built:
             return
         session = self._app.session
+        datum = _datum_choice(session.status().datum)
+        if self._datum.value != datum:
+            self._datum.value = datum
         self._steps_md.content = session.steps_md()
         self._scenario_md.content = session.scenario_md()
         self._estimate_md.content = session.estimate_md()
@@ -331,6 +354,11 @@ class ClientPanel:
             self._plot.visible = True
         else:
             self._plot.visible = False
+
+
+def _datum_choice(datum: int) -> str:
+    """The Datum dropdown label of a datum index."""
+    return next(label for label, d in DATUM_CHOICES.items() if d == datum)
 
 
 def _help_body() -> str:
