@@ -234,12 +234,10 @@ class ClientPanel:
     def _on_datum(self, event: viser.GuiEvent) -> None:
         if event.client is None:
             return  # the server set the dropdown (mirroring the session): nothing to do
-        chosen = _datum_choice(self._app.session.status().datum)
-        if not self._require_control():
-            self._datum.value = chosen  # a watcher's choice is undone
-            return
-        self._run(lambda: self._app.session.select_datum(DATUM_CHOICES[self._datum.value]))
-        self._datum.value = _datum_choice(self._app.session.status().datum)  # refused: back to the session's
+        if self._require_control():
+            self._run(lambda: self._app.session.select_datum(DATUM_CHOICES[self._datum.value]))
+        # A watcher's or a refused choice is undone: the dropdown shows the session's datum.
+        self._datum.value = _datum_choice(self._app.session.status().datum)
 
     def _on_estop(self, _: viser.GuiEvent) -> None:
         # Anyone who can see the robot may stop it: an e-stop is never gated on control.
