@@ -434,15 +434,19 @@ class PoseLimits:
     max_std_translation_m: float = 0.1e-3
 
 
-def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
-    """Refuse an estimate that is too oblique, fits badly or is ambiguous (raises RefusedView)."""
-    lim = limits or PoseLimits()
+def _check_tilt(est: PoseEstimate, lim: PoseLimits) -> None:
     if est.tilt_rad > lim.max_tilt_rad:
         raise RefusedView(
             "too_oblique",
             f"view is {math.degrees(est.tilt_rad):.1f}° off the plate normal "
             f"(limit {math.degrees(lim.max_tilt_rad):.0f}°)",
         )
+
+
+def check_pose(est: PoseEstimate, limits: PoseLimits | None = None) -> None:
+    """Refuse an estimate that is too oblique, fits badly or is ambiguous (raises RefusedView)."""
+    lim = limits or PoseLimits()
+    _check_tilt(est, lim)
     dist = np.linalg.norm(est.residuals_px, axis=1)
     worst = float(dist.max())
     k = int(np.argmax(dist))
@@ -546,15 +550,9 @@ def measure_marker(
         if depth is None:
             raise InputError("measure_marker(method='depth') needs depth")
         est = pose_from_depth(det.centres_ideal_px, depth, camera, layout, depth_px=det.centres_px)
-        lim = limits or PoseLimits()
         # Only the tilt limit applies: the residuals of this method are dominated by its own
         # uncorrected eccentricity, and it has no covariance or planar twin.
-        if est.tilt_rad > lim.max_tilt_rad:
-            raise RefusedView(
-                "too_oblique",
-                f"view is {math.degrees(est.tilt_rad):.1f}° off the plate normal "
-                f"(limit {math.degrees(lim.max_tilt_rad):.0f}°)",
-            )
+        _check_tilt(est, limits or PoseLimits())
     else:
         raise InputError(f"method must be 'pnp' or 'depth', got {method!r}")
     return Measurement(det, est)
