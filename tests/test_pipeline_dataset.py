@@ -91,6 +91,8 @@ def test_calibration_file_has_the_design_keys_and_recovers_x(chain: Path) -> Non
     X_true = np.array(json.loads((chain / "ds" / "ground_truth.json").read_text())["T_E_C"])
     assert np.abs(np.array(cal["T_E_C"])[:3, 3] - X_true[:3, 3]).max() < 0.01e-3  # measured 0.002 mm
     assert cal["reprojection_rms_px"] < 0.05
+    # The marker's print scale is estimated with K and X, and `trimule measure` measures with it.
+    assert cal["target_scale_estimated"] and abs(cal["target_scale"] - 1.0) < 3e-5  # measured 4.4e-6
     from vision.handeye import load_calibration
 
     assert np.allclose(load_calibration(chain / "cal.json").X, cal["T_E_C"])  # the app loads it
@@ -109,7 +111,10 @@ def test_measurement_has_per_view_poses_and_fused_datums(chain: Path) -> None:
     T_W_B_true = np.array(truth["T_W_B_true"])
     for d in m["datums"]:
         T_B_T_true = np.linalg.inv(T_W_B_true) @ np.array(truth["T_W_T"]["primary" if d["id"] == 0 else "secondary"])
-        assert np.linalg.norm(np.array(d["T_B_T"])[:3, 3] - T_B_T_true[:3, 3]) < 0.02e-3
+        # Fused by reprojection over the datum's views (as the app's fuse_datum), with its 1-σ;
+        # measured 0.0017 / 0.0009 mm (the mean of the per-view poses gave 0.005 mm).
+        assert d["fusion"] == "reprojection" and d["views"] == 2 and len(d["sigma_mm"]) == 3
+        assert np.linalg.norm(np.array(d["T_B_T"])[:3, 3] - T_B_T_true[:3, 3]) < 0.006e-3
 
 
 def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Path) -> None:
@@ -120,7 +125,7 @@ def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Pa
     intended = [T_W_P @ T_P_datum(0) @ w.T_T_E for w in drilling_trajectory(0) if w.kind == "drill"]
     for p, want in zip(drill, intended, strict=True):
         executed = T_W_B_true @ np.array(p["T_B_E"])
-        assert np.linalg.norm(executed[:3, 3] - want[:3, 3]) < 0.01e-3  # measured ≤ 0.005 mm
+        assert np.linalg.norm(executed[:3, 3] - want[:3, 3]) < 0.008e-3  # measured ≤ 0.0025 mm
     # The headless workflow on the same scenario: the same compensated path to 0.01 mm.
     from app.headless import run_workflow
     from app.session import Session
@@ -130,10 +135,27 @@ def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Pa
         res = run_workflow(s, out=io.StringIO())
     headless = compensated_trajectory(0, np.array(res["compensation"]["M"]))
     ours = np.array([p["T_B_E"] for p in path["poses"]])
-    # Both self-calibrate K from the same 16 planned views; the dataset path fuses each datum over
-    # its views where the headless session measures it from one, which is most of the gap.
+    # Both self-calibrate K and X (each from its own images), then measure each datum: the
+    # headless session from its auto-aligned view, the dataset from its views fused by reprojection.
     gap = np.linalg.norm(headless[:, :3, 3] - ours[:, :3, 3], axis=1).max()
-    assert gap < 0.03e-3  # measured 0.0117 mm (the headless session measures each datum from one view)
+    assert gap < 0.01e-3  # measured 0.0029 mm (0.0117 mm when the dataset's views were averaged as poses)
+
+
+def test_measure_uses_the_calibrated_marker_scale(chain: Path, tmp_path: Path) -> None:
+    # A print 0.1 % large seen through the same pixels is 0.1 % farther: every T_C_T scales by it.
+    from app.dataset import read_dataset
+    from app.pipeline.measure import load_calibration_file, measure_dataset
+
+    doc = json.loads((chain / "cal.json").read_text())
+    estimated = doc["target_scale"]
+    ds = read_dataset(chain / "ds")
+    base = measure_dataset(ds, load_calibration_file(str(chain / "cal.json")))
+    doc["target_scale"] = 1.001
+    (tmp_path / "cal.json").write_text(json.dumps(doc))
+    scaled = measure_dataset(ds, load_calibration_file(str(tmp_path / "cal.json")))
+    for a, b in zip(base["views"][:4], scaled["views"][:4], strict=True):
+        t_a, t_b = np.array(a["T_C_T"])[:3, 3], np.array(b["T_C_T"])[:3, 3]
+        assert np.allclose(t_b, t_a * 1.001 / estimated, rtol=2e-6)
 
 
 def test_program_files_carry_every_pose(chain: Path) -> None:

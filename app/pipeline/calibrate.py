@@ -123,7 +123,12 @@ def calibrate_dataset(ds: Dataset) -> dict[str, Any]:
             sigma={k: np.asarray(v).tolist() for k, v in joint.sigma.items()},
             used=[str(n) for n in joint.views_used],
             rejected=refused + [(str(n), str(r)) for n, r in joint.views_rejected],
-            report={"camera_source": camera_source},
+            report={"camera_source": camera_source, "datum": datum},
+            extra={
+                "target_scale": float(joint.target_scale),
+                "target_scale_estimated": bool(joint.scale_estimated),
+                "notes": list(joint.notes),
+            },
         )
     if len(obs) < 4:
         reasons = "; ".join(f"{n}: {r}" for n, r in refused[:3])
@@ -179,6 +184,7 @@ def _document(
     used: list[str],
     rejected: list[tuple[str, str]],
     report: dict[str, Any],
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     return {
         "format": FILE_FORMAT,
@@ -199,7 +205,16 @@ def _document(
         "method": method,
         "samples": [{"T_B_E": a.tolist(), "T_C_T": b.tolist()} for a, b in samples],
         "report": report,
+        **(extra or {}),
     }
+
+
+def _sigma_text(sigma: dict[str, Any]) -> str:
+    """X's 1-σ as "0.007 mm / 0.0050°": the joint fit's per-axis σ (``X_mm``, ``X_deg``, as their
+    norm) or the hand–eye jackknife's (``T_E_C_translation_mm``, ``T_E_C_rotation_deg``)."""
+    if "X_mm" in sigma:
+        return f"{float(np.linalg.norm(sigma['X_mm'])):.4f} mm / {float(np.linalg.norm(sigma['X_deg'])):.4f}°"
+    return f"{sigma['T_E_C_translation_mm']:.3f} mm / {sigma['T_E_C_rotation_deg']:.4f}° (jackknife)"
 
 
 def run_calibrate_dataset(dataset: str, out: str) -> dict[str, Any]:
@@ -216,8 +231,7 @@ def run_calibrate_dataset(dataset: str, out: str) -> dict[str, Any]:
         f"calibrate {ds.root}: {len(doc['views_used'])} of {len(ds.views)} views used "
         f"(datum {doc['report'].get('datum', 0)}), method {doc['method']}, "
         f"X translation [{', '.join(f'{v * 1e3:.3f}' for v in X[:3, 3])}] mm, "
-        f"sigma {doc['sigma'].get('T_E_C_translation_mm', float('nan')):.3f} mm / "
-        f"{doc['sigma'].get('T_E_C_rotation_deg', float('nan')):.4f}°"
+        f"sigma {_sigma_text(doc['sigma'])}"
         + (f", reprojection RMS {doc['reprojection_rms_px']:.3f} px" if doc["reprojection_rms_px"] is not None else "")
     )
     if ds.projection_note():

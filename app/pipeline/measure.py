@@ -1,16 +1,19 @@
 """`trimule measure --dataset DIR [--calibration FILE] --json PATH`: target poses and the datum in B.
 
 Per view: ``image``, ``T_C_T`` (metres) and ``reprojection_rms_px``. With a calibration (X =
-T_E_C, and its K/dist when it has them): per view ``T_B_T = T_B_E · X · T_C_T`` (paper eq. 6) and,
-per datum (the view's ``datum``, default 0), the fused ``T_B_T``: the mean rotation (scipy
-``Rotation.mean``) and mean position over its views, with their scatter. Views marked
-``role: calibration`` are measured but not fused when the set has datum views too. The target's
-points in T are written beside, so `trimule compensate` can fit M on them (paper §4.3).
+T_E_C, and its K/dist and marker scale when it has them): per view ``T_B_T = T_B_E · X · T_C_T``
+(paper eq. 6) and, per datum (the view's ``datum``, default 0), the fused ``T_B_T``. For our marker
+the fusion is the pose that explains every view's circle centres at once (`vision.pose.fuse_views`,
+least squares on all reprojection residuals, as the app's `app.workflow.fuse_datum`), with its
+1-σ from the covariance; for the OpenCV boards and pose-only views it is the mean rotation (scipy
+``Rotation.mean``) and mean position. Either way the views' scatter about it is given, and
+``fusion`` says which. Views marked ``role: calibration`` are measured but not fused when the set
+has datum views too. The target's points in T are written beside, so `trimule compensate` can fit
+M on them (paper §4.3).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -21,38 +24,74 @@ from scipy.spatial.transform import Rotation
 from app.dataset import Dataset, DatasetError, read_dataset
 from app.pipeline.observe import Observation, camera_model, observe_all
 from vision.handeye import write_json_atomic
-from vision.marker import DEFAULT_LAYOUT
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
+from vision.pose import fuse_views
 from vision.rigid import project_poses
 
 FORMAT = "trimule-measurement/1"
 
 
 def load_calibration_file(path: str) -> dict[str, Any]:
-    """X (4x4 m) and, when present, K/dist/width/height from a calibration file (app or dataset)."""
+    """X (4x4 m) and, when present, the calibrated camera and marker scale of a calibration file
+    (the app's or `trimule calibrate --dataset`'s): keys ``X``, ``path``, ``target_scale`` and
+    ``camera`` (only when the file has K/dist/width/height)."""
     from vision.handeye import load_calibration
 
-    cal = load_calibration(path)  # validates X and the samples, names the key
-    doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    out: dict[str, Any] = {"X": cal.X, "path": str(path)}
-    if all(doc.get(k) is not None for k in ("K", "dist", "width", "height")):
-        try:
-            out["camera"] = camera_model(
-                np.array(doc["K"], float), np.array(doc["dist"], float), doc["width"], doc["height"]
-            )
-        except (TypeError, ValueError, IndexError) as exc:
-            raise DatasetError(f"{path}: K/dist/width/height unusable ({exc})") from None
+    cal = load_calibration(path)  # validates X, K/dist and the samples, names the key
+    out: dict[str, Any] = {"X": cal.X, "path": str(path), "target_scale": float(cal.target_scale)}
+    if cal.camera is not None:
+        out["camera"] = cal.camera
     return out
 
 
-def _fuse(T: np.ndarray) -> tuple[np.ndarray, float, float]:
-    R = Rotation.from_matrix(T[:, :3, :3])
-    mean = R.mean()
+def _pose_mean(T: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) poses -> their mean rotation (scipy ``Rotation.mean``) and mean position."""
     F = np.eye(4)
-    F[:3, :3] = mean.as_matrix()
+    F[:3, :3] = Rotation.from_matrix(T[:, :3, :3]).mean().as_matrix()
     F[:3, 3] = T[:, :3, 3].mean(axis=0)
-    rot = (mean.inv() * R).magnitude()
+    return F
+
+
+def _scatter(T: np.ndarray, F: np.ndarray) -> tuple[float, float]:
+    """RMS distance (m) and rotation angle (rad) of the poses ``T`` (n, 4, 4) about ``F``."""
+    rot = (Rotation.from_matrix(F[:3, :3]).inv() * Rotation.from_matrix(T[:, :3, :3])).magnitude()
     tr = np.linalg.norm(T[:, :3, 3] - F[:3, 3], axis=1)
-    return F, float(np.sqrt(np.mean(tr**2))), float(np.sqrt(np.mean(rot**2)))
+    return float(np.sqrt(np.mean(tr**2))), float(np.sqrt(np.mean(rot**2)))
+
+
+def fuse_datum_views(obs: list[Observation], X: np.ndarray, camera: Any, layout: MarkerLayout | None) -> dict[str, Any]:
+    """One datum's pose in B from its views: the datum record of the measurement document.
+
+    Args:
+        obs: the datum's measured views (each with ``view.T_B_E``, 4x4 m).
+        X: T_E_C (4x4, m).
+        camera: the camera the views were measured with (`vision.camera.CameraModel`), or None.
+        layout: our marker as printed, when the target is ours (then the views' ideal-pixel
+            circle centres are fused by reprojection); None: mean of the per-view poses.
+    """
+    per_view = np.array([o.view.T_B_E @ X @ o.T_C_T for o in obs])
+    record: dict[str, Any] = {}
+    if layout is not None and camera is not None and all(o.image_points is not None for o in obs):
+        fused = fuse_views(
+            [o.view.T_B_E @ X for o in obs], [o.image_points for o in obs], camera, layout, T_B_T_init=per_view[0]
+        )
+        F = fused.T_B_T
+        sd = np.sqrt(np.clip(np.diag(fused.covariance), 0.0, None))
+        record = {
+            "fusion": "reprojection",
+            "sigma_deg": np.degrees(sd[:3]).tolist(),
+            "sigma_mm": (sd[3:] * 1e3).tolist(),
+        }
+    else:
+        F, record = _pose_mean(per_view), {"fusion": "pose-mean"}
+    tr, rot = _scatter(per_view, F)
+    return {
+        "T_B_T": F.tolist(),
+        "views": len(obs),
+        "scatter_rms_mm": tr * 1e3,
+        "scatter_rms_deg": math.degrees(rot),
+        **record,
+    }
 
 
 def target_points(ds: Dataset, obs: list[Observation]) -> np.ndarray:
@@ -72,7 +111,9 @@ def measure_dataset(ds: Dataset, calibration: dict[str, Any] | None = None) -> d
     camera = (calibration or {}).get("camera")
     if camera is None and ds.camera is not None:
         camera = camera_model(ds.camera.K, ds.camera.dist, ds.camera.width, ds.camera.height)
-    obs, refused = observe_all(ds, camera)
+    ours = ds.target["kind"] == "trimule-marker"
+    layout = scaled_layout(DEFAULT_LAYOUT, float((calibration or {}).get("target_scale", 1.0)))
+    obs, refused = observe_all(ds, camera, layout=layout)
     X = None if calibration is None else np.asarray(calibration["X"])
     views = []
     for o in obs:
@@ -98,21 +139,13 @@ def measure_dataset(ds: Dataset, calibration: dict[str, Any] | None = None) -> d
         "views_refused": [{"view": n, "reason": r} for n, r in refused],
     }
     if X is not None:
-        fuse = [v for v in views if v["role"] != "calibration"] or views
-        datums = []
-        for d in sorted({v["datum"] for v in fuse}):
-            T = np.array([v["T_B_T"] for v in fuse if v["datum"] == d])
-            F, tr, rot = _fuse(T)
-            datums.append(
-                {
-                    "id": d,
-                    "T_B_T": F.tolist(),
-                    "views": len(T),
-                    "scatter_rms_mm": tr * 1e3,
-                    "scatter_rms_deg": math.degrees(rot),
-                }
-            )
-        doc["datums"] = datums
+        datum_of = {id(o): (o.view.datum if o.view.datum is not None else 0) for o in obs}
+        fuse = [o for o in obs if o.view.role != "calibration"] or obs
+        fused_layout = layout if ours else None
+        doc["datums"] = [
+            {"id": d, **fuse_datum_views([o for o in fuse if datum_of[id(o)] == d], X, camera, fused_layout)}
+            for d in sorted({datum_of[id(o)] for o in fuse})
+        ]
     return doc
 
 
@@ -136,7 +169,9 @@ def run_measure_dataset(dataset: str, json_path: str, calibration: str | None = 
         t = np.asarray(d["T_B_T"])[:3, 3] * 1e3
         print(
             f"  datum {d['id']}: T_B_T position [{', '.join(f'{v:.3f}' for v in t)}] mm over {d['views']} views "
-            f"(scatter {d['scatter_rms_mm']:.3f} mm / {d['scatter_rms_deg']:.4f}°)"
+            f"(scatter {d['scatter_rms_mm']:.3f} mm / {d['scatter_rms_deg']:.4f}°"
+            + (f", fused by reprojection, 1-σ {np.linalg.norm(d['sigma_mm']):.4f} mm" if "sigma_mm" in d else "")
+            + ")"
         )
     write_json_atomic(json_path, doc)
     print(f"wrote {json_path}")

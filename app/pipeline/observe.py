@@ -17,7 +17,7 @@ from app.dataset import Dataset, DatasetError, DatasetView
 from vision import targets
 from vision.camera import CameraModel
 from vision.exceptions import VisionError
-from vision.marker import DEFAULT_LAYOUT
+from vision.marker import DEFAULT_LAYOUT, MarkerLayout
 from vision.pose import measure_marker
 
 
@@ -55,8 +55,11 @@ def camera_model(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> Ca
     )  # type: ignore[arg-type]
 
 
-def observe(ds: Dataset, view: DatasetView, camera: CameraModel | None) -> Observation:
-    """Measure one view (a given T_C_T is used as is when the view has no image).
+def observe(
+    ds: Dataset, view: DatasetView, camera: CameraModel | None, layout: MarkerLayout = DEFAULT_LAYOUT
+) -> Observation:
+    """Measure one view (a given T_C_T is used as is when the view has no image); ``layout``: our
+    marker as printed (a calibration's ``target_scale``), for ``trimule-marker`` targets.
 
     Raises:
         DatasetError: the target kind needs a detector this build lacks, or no camera is known.
@@ -75,14 +78,14 @@ def observe(ds: Dataset, view: DatasetView, camera: CameraModel | None) -> Obser
             f"{view.image}: image is {rgb.shape[1]} x {rgb.shape[0]} px, the camera {camera.width} x {camera.height}"
         )
     if kind == "trimule-marker":
-        m = measure_marker(rgb, camera)
+        m = measure_marker(rgb, camera, layout=layout)
         d = m.detection
         return Observation(
             view,
             m.pose.T_C_T,
             float(m.pose.rms_px),
             d.centres_ideal_px,
-            np.asarray(DEFAULT_LAYOUT.points_3d),
+            np.asarray(layout.points_3d),
             d.centres_px,
         )
     return _observe_board(ds, view, rgb, camera)
@@ -101,13 +104,17 @@ def _observe_board(ds: Dataset, view: DatasetView, rgb: np.ndarray, camera: Came
 
 
 def observe_all(
-    ds: Dataset, camera: CameraModel | None, views: list[DatasetView] | None = None
+    ds: Dataset,
+    camera: CameraModel | None,
+    views: list[DatasetView] | None = None,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
 ) -> tuple[list[Observation], list[tuple[str, str]]]:
-    """Measure every view; refused views come back as (name, reason) instead of sinking the set."""
+    """Measure every view (`observe`); refused views come back as (name, reason) instead of
+    sinking the set."""
     done, refused = [], []
     for v in ds.views if views is None else views:
         try:
-            done.append(observe(ds, v, camera))
+            done.append(observe(ds, v, camera, layout))
         except VisionError as exc:
             refused.append((v.name, str(exc)))
     return done, refused
