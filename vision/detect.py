@@ -29,8 +29,9 @@ What is measured is the centre of the *imaged ellipse*, not the image of the cir
 difference (perspective eccentricity) is corrected in `vision.pose`.
 
 Views that must not become a pose raise `RefusedView` with a reason: ``no_marker``, ``partial``
-(circles missing with the marker at the image border), ``occluded`` (missing or misshapen
-circles inside the frame), ``too_small``, ``blurred``, ``too_oblique``, ``not_identified``.
+(circles missing with the marker at the image border, or circles too near the border to measure),
+``occluded`` (missing or misshapen circles inside the frame), ``too_small``, ``blurred``,
+``too_oblique``, ``not_identified``.
 """
 
 from __future__ import annotations
@@ -506,6 +507,55 @@ def _centroid_batch(
     return np.column_stack([cu, cv]), band / perim / 1.349, ok
 
 
+def _border_margin(cfg: DetectorConfig) -> float:
+    """How close (px) a circle's bounding box may come to the image border: its centroid window
+    (grown by ``roi_grow_px``) and the surround ring just outside it must stay in the image."""
+    return cfg.border_margin_px + cfg.roi_grow_px + 3.0
+
+
+def _marker_sized(grey: np.ndarray, n: int, cfg: DetectorConfig) -> _Candidates:
+    """The dark holes that may be circles of a marker of ``n`` circles: of marker size (the
+    ordinary circles dominate the median area) and, when there are more than ``n`` or some touch
+    the border, with surroundings as bright as the majority's."""
+    h, w = grey.shape
+    cands = _candidates(grey)
+    if not len(cands):
+        return cands
+    med = _median(cands.area)
+    sized = cands.take((cands.area >= 0.2 * med) & (cands.area <= 5.0 * med))
+    if len(sized) > n or sized.near_border(w, h, _border_margin(cfg)).any():
+        # Dark blobs that are not the marker's (drilled holes, screws on the grey workpiece
+        # around the paper) sit on a darker background than the printed circles: keep the
+        # blobs whose surroundings are as bright as the majority's (the marker's white).
+        level = _surround_level(grey, sized.ell)
+        sized = sized.take(level >= cfg.min_surround_fraction * _median(level))
+    return sized
+
+
+def circle_groups(
+    image: np.ndarray, layout: MarkerLayout = DEFAULT_LAYOUT, config: DetectorConfig | None = None
+) -> list[np.ndarray]:
+    """Where markers are seen, whole or not: the circle-like blobs `detect_marker` would judge,
+    grouped by the bright area (the marker's paper) they sit in, before any judgement.
+
+    For guiding the camera when a view is refused: a marker cut by the frame or seen too
+    small still shows where it is. Only groups of at least 4 blobs (a quadrilateral) count.
+
+    Args:
+        image: uint8 (H, W) grey or (H, W, 3) RGB.
+        layout: the marker layout (its circle count sets the blob filter).
+        config: detector limits (the border margin of the blob filter).
+
+    Returns:
+        One (N_k, 2) array of blob centres (edge-ellipse centres, image pixels as imaged) per
+        group, the fullest group first; empty when no marker is seen at all.
+    """
+    grey = to_grey(image)
+    sized = _marker_sized(grey, layout.count, config or DetectorConfig())
+    groups = [sized.ell[sized.region == r, :2] for r in np.unique(sized.region)]
+    return sorted((g for g in groups if len(g) >= 4), key=len, reverse=True)
+
+
 def detect_marker(
     image: np.ndarray,
     camera: CameraModel,
@@ -546,20 +596,11 @@ def detect_marker(
         raise InputError(f"image is {w} x {h}, camera is {camera.width} x {camera.height}")
     if expected_px is not None and (np.shape(expected_px) != (2,) or not np.all(np.isfinite(expected_px))):
         raise InputError(f"expected_px must be two finite pixel coordinates (u, v), got {expected_px!r}")
-    cands = _candidates(grey)
     n = layout.count
-    if not len(cands):
+    sized = _marker_sized(grey, n, cfg)
+    if not len(sized):
         raise RefusedView("no_marker", "no dark circles inside a bright area")
-    # Keep blobs of marker size: the ordinary circles dominate the median area.
-    med = _median(cands.area)
-    sized = cands.take((cands.area >= 0.2 * med) & (cands.area <= 5.0 * med))
-    margin = cfg.border_margin_px + cfg.roi_grow_px + 3.0
-    if len(sized) > n or sized.near_border(w, h, margin).any():
-        # Dark blobs that are not the marker's (drilled holes, screws on the grey workpiece
-        # around the paper) sit on a darker background than the printed circles: keep the
-        # blobs whose surroundings are as bright as the majority's (the marker's white).
-        level = _surround_level(grey, sized.ell)
-        sized = sized.take(level >= cfg.min_surround_fraction * _median(level))
+    margin = _border_margin(cfg)
     regions, counts = np.unique(sized.region, return_counts=True)
     if len(regions) <= 1:
         return _measure_group(grey, camera, layout, cfg, sized, 0)
@@ -601,7 +642,7 @@ def _measure_group(
     """Judge, identify and measure the circles of one marker (one group of candidates)."""
     h, w = grey.shape
     n = layout.count
-    margin = cfg.border_margin_px + cfg.roi_grow_px + 3.0
+    margin = _border_margin(cfg)
     is_good = sized.deviation <= cfg.max_edge_deviation_px
     good, bad = sized.take(is_good), sized.take(~is_good)
     semi_minor = good.ell[:, 3] if len(good) else np.zeros(1)
@@ -622,8 +663,9 @@ def _measure_group(
             f"limit {math.degrees(math.acos(cfg.min_axis_ratio)):.0f}°)",
         )
     if len(good) != n or good.near_border(w, h, margin).any():
-        if sized.near_border(w, h, margin).any() or len(good) < n and _plate_touches_border(grey):
-            raise RefusedView("partial", f"found {len(good)} of {n} circles; the marker is cut by the frame")
+        near = int(np.count_nonzero(sized.near_border(w, h, margin)))
+        if near or len(good) < n and _plate_touches_border(grey):
+            raise RefusedView("partial", _partial_detail(len(good), n, near, margin))
         if len(bad):
             raise RefusedView(
                 "occluded",
@@ -686,6 +728,17 @@ def _measure_group(
     for a in (centres, ideal, edge, ellipses):
         a.setflags(write=False)
     return Detection(centres, ideal, edge, ellipses, quality, (w, h), layout)
+
+
+def _partial_detail(found: int, n: int, near: int, margin: float) -> str:
+    """What a ``partial`` refusal saw: ``found`` well-shaped circles of ``n``, ``near`` blobs within
+    ``margin`` px of the image border (0: none, the plate itself runs off the image)."""
+    border = f"within {margin:.1f} px of the image border"
+    if near and found >= n:
+        return f"all {n} circles found, but {near} lie {border} (too close to measure): centre the marker"
+    if near:
+        return f"found {found} of {n} circles, {near} of them {border}: the marker is cut by the frame"
+    return f"found {found} of {n} circles and the plate runs off the image: the marker is cut by the frame"
 
 
 def _plate_touches_border(grey: np.ndarray) -> bool:

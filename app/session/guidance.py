@@ -34,6 +34,19 @@ ALIGN_TOLERANCE = (0.001, math.radians(0.3))
 ALIGN_MAX_MOVES = 5
 """Auto-align gives up (not aligned, residual reported) after this many moves."""
 
+GUIDE_MAX_VIEWS = 6
+"""Guide gives up (`StepError` naming the last refusal) after judging this many views: the nominal
+one, at most one farther look and the re-aims toward the marker as seen (each one halves the
+miss or better; measured over seeded deviations at the bounds, 2 views at most)."""
+
+GUIDE_BACKOFF = (0.45, 0.0)
+"""Distance (m) and tilt (rad) Guide backs off to when the nominal view shows nothing of the
+marker: square-on from 0.45 m the 60° camera sees ±0.26 m of plate around the aim point, more than
+the deviation bounds move a datum (≤ ~0.09 m), and the circles are still ~6 px across."""
+
+GUIDE_MIN_MOVE = 0.002
+"""A re-aim closer than this to the refused view (m, `_pose_gap`) would show the same: Guide stops."""
+
 
 @dataclass(frozen=True)
 class LiveView:
@@ -201,41 +214,134 @@ class Guidance(Preconditions):
 
     def guide_from_model(self, *, wait: bool = True) -> str:
         """Coarse guidance without an operator (headless): aim the camera at the chosen datum where
-        the NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and tilt,
-        through the teleop loop (speed caps, deadman). Auto-align then refines from the image.
+        the NOMINAL model puts it (`app.workflow.T_B_T_nominal`), at the measuring distance and
+        tilt, then, as an operator would, use what the camera sees until the whole marker is in
+        view (`_search_marker`). Auto-align then refines from the measured datum.
+
+        Every motion goes through the teleop loop (speed caps, deadman, e-stop). With
+        ``wait=False`` only the nominal aim is sent (no waiting, no search).
 
         Preconditions: calibration (to aim the camera, not the tool), e-stop clear, deadman held.
+
+        Raises:
+            StepError: no view is reachable (``reachable_pose``), the deadman or e-stop stopped the
+                motion, or the marker is not wholly in view after `GUIDE_MAX_VIEWS` views
+                (``marker_in_view``, naming the last refusal).
         """
-        from app.station.planning import plan_look_at
         from app.workflow import MEASURING_DISTANCE, MEASURING_TILT
-        from robot.errors import UnreachableError
 
         X = self._require_calibration("guide")
         self._require_motion("guide")
-        plan, error = None, None
-        for az in _align_azimuths(self._datum):
+        nominal = self.T_B_T_nominal()
+        plan, azimuth = self._look_plan("guide", X, nominal, MEASURING_DISTANCE, MEASURING_TILT)
+        self._abort.clear()  # the e-stop is clear (checked above); a press from now on stops the guide
+        self.teleop.set_gizmo_pose(plan.T_B_E)
+        if not wait:
+            self._record("guide", "ok", f"aimed at the nominal datum {self._datum}")
+            return f"Camera sent toward {self._datum_label()} from the nominal model."
+        self._wait_motion("guide")
+        views = self._search_marker(X, nominal, azimuth)
+        self._record("guide", "ok", f"datum {self._datum} wholly in view after {views} view(s)")
+        if views == 1:
+            return f"Camera aimed at {self._datum_label()} from the nominal model."
+        return (
+            f"Camera aimed at {self._datum_label()}: from the nominal model, then toward the marker "
+            f"as seen ({views} views)."
+        )
+
+    def _search_marker(self, X: np.ndarray, nominal: np.ndarray, azimuth: float) -> int:
+        """From the current (nominal) view, move until the chosen datum's marker is measurable in
+        the live image as auto-align measures it (`app.workflow.measure_datum`, default limits);
+        returns how many views it took (1: the first was fine).
+
+        A refused view that still shows the marker's circles re-aims at them (`sight_marker`:
+        the ray through their mean met with the nominal plate plane) at the measuring distance and
+        tilt; a view that shows nothing of it backs off once to `GUIDE_BACKOFF`, square-on and
+        farther, and aims from what is seen there. Bounded by `GUIDE_MAX_VIEWS`; no ground truth.
+        """
+        from app.station.sighting import sight_marker
+        from app.workflow import DATUM_MATCH_RADIUS, MEASURING_DISTANCE, MEASURING_TILT, measure_datum
+        from vision.exceptions import RefusedView
+
+        guess, backed_off, at_backoff = nominal, False, False
+        for views in range(1, GUIDE_MAX_VIEWS + 1):
+            capture = self._live_capture()
+            refusal: RefusedView | None = None
             try:
-                plan = plan_look_at(
-                    self.T_B_T_nominal(),
-                    MEASURING_DISTANCE,
-                    MEASURING_TILT,
-                    az,
-                    X,
-                    C_previous=self.teleop.state().joints.C,
-                )
+                measure_datum(capture, X, station=self._station_index, datum=self._datum, T_B_T_expected=nominal)
+            except RefusedView as exc:
+                refusal = exc
+            if refusal is None and not at_backoff:
+                return views
+            T_B_C = np.asarray(capture.T_B_E) @ X
+            seen = sight_marker(
+                capture.rgb, capture.camera, T_B_C, guess, p_B_expected=nominal[:3, 3], radius=DATUM_MATCH_RADIUS
+            )
+            if seen is not None:
+                guess = guess.copy()
+                guess[:3, 3] = seen.p_B
+                distance, tilt, at_backoff = MEASURING_DISTANCE, MEASURING_TILT, False
+            elif not backed_off:
+                distance, tilt = GUIDE_BACKOFF
+                backed_off = at_backoff = True
+            else:
+                break  # nothing of the marker seen, even from the farther view
+            if views == GUIDE_MAX_VIEWS:
                 break
+            plan, azimuth = self._look_plan("guide", X, guess, distance, tilt, azimuth)
+            current = self.teleop.state().T_B_E @ X
+            if _pose_gap(plan.T_B_C, current) < GUIDE_MIN_MOVE:
+                break  # the view asked for is the one refused: moving cannot help
+            self.teleop.set_gizmo_pose(plan.T_B_E)
+            self._wait_motion("guide")
+        why = f"{refusal}" if refusal is not None else "seen only from the farther view"
+        raise StepError(
+            "guide",
+            "marker_in_view",
+            f"Guide: the marker of {self._datum_label()} is not wholly in view after {views} view(s) "
+            f"({why}). Guide the camera by hand until the whole marker is seen.",
+        )
+
+    def _live_capture(self):
+        """The camera source's newest frame as a `Capture` (no depth): what the operator sees now.
+
+        The simulator's live frame is the ideal render (no sensor noise), so looking does not
+        consume the noise stream that the measuring captures draw from."""
+        from app.station.sources import SourceError, TeleopPose, capture_from
+
+        joints = self.teleop.state().joints if isinstance(self._pose_source, TeleopPose) else None
+        try:
+            return capture_from(
+                self._camera_source.read(), self._pose_source, station=self._station_index, joints=joints
+            )
+        except SourceError as exc:
+            raise StepError("guide", "camera", f"Guide: {exc}") from None
+
+    def _look_plan(
+        self, step: str, X: np.ndarray, T_B_T: np.ndarray, distance: float, tilt: float, azimuth: float | None = None
+    ):
+        """The camera plan looking at ``T_B_T`` from ``distance`` and ``tilt``, trying ``azimuth``
+        first and then the datum's other azimuths (`_align_azimuths`); (plan, azimuth). Raises
+        `StepError` (``reachable_pose``) when none is reachable."""
+        from app.station.planning import plan_look_at
+        from robot.errors import UnreachableError
+
+        order = _align_azimuths(self._datum)
+        if azimuth is not None:
+            order = (azimuth, *(a for a in order if a != azimuth))
+        error: Exception | None = None
+        for az in order:
+            try:
+                plan = plan_look_at(T_B_T, distance, tilt, az, X, C_previous=self.teleop.state().joints.C)
+                return plan, az
             except UnreachableError as exc:
                 error = exc
-        if plan is None:
-            where = f"the nominal view of {self._datum_label()}"
-            raise StepError("guide", "reachable_pose", f"Guide: {where} is out of reach ({error}).")
-        self.teleop.set_gizmo_pose(plan.T_B_E)
-        if wait and not self.wait_until_still(timeout=30.0):
-            s = self.teleop.state()
-            why = "; ".join(s.messages[-1:]) or ("still moving" if s.moving else "target pending")
-            raise StepError("guide", "robot_still", f"Guide: the robot did not reach the nominal view in 30 s ({why}).")
-        self._record("guide", "ok", f"aimed at the nominal datum {self._datum}")
-        return f"Camera aimed at {self._datum_label()} from the nominal model."
+        raise StepError(
+            step,
+            "reachable_pose",
+            f"{STEP_TITLES[step]}: no view of {self._datum_label()} from {distance * 1e3:.0f} mm at "
+            f"{math.degrees(tilt):.0f}° is reachable ({error}).",
+        )
 
     def _measure_live(self, X: np.ndarray, step: str):
         from app.workflow import measure_datum
@@ -307,16 +413,29 @@ class Guidance(Preconditions):
                 continue
         raise StepError("align", "reachable_pose", "Auto-align: no measuring pose is reachable from here.")
 
-    def _wait_motion(self, timeout: float = 30.0) -> None:
+    def _wait_motion(self, step: str = "align", timeout: float = 30.0) -> None:
+        """Wait until the teleop loop has reached its target and stopped; `StepError` (naming
+        ``step``) on e-stop, a released deadman or a timeout."""
+        title = STEP_TITLES[step].removesuffix(" (optional)")
         t_end = time.monotonic() + timeout
         time.sleep(0.05)
         while time.monotonic() < t_end:
             s = self.teleop.state()
             if self._abort.is_set() or s.estopped:
-                raise StepError("align", "estop_clear", "Auto-align aborted: the e-stop was pressed.")
+                raise StepError(step, "estop_clear", f"{title} aborted: the e-stop was pressed.")
             if not s.armed:
-                raise StepError("align", "deadman", "Auto-align paused: the deadman was released.")
+                raise StepError(step, "deadman", f"{title} paused: the deadman was released.")
             if s.target is None and not s.moving:
                 return
             time.sleep(0.02)
-        raise StepError("align", "reachable_pose", "Auto-align: the robot did not reach the measuring pose in time.")
+        why = f"{title}: the robot did not reach the planned view in {timeout:.0f} s."
+        raise StepError(step, "reachable_pose", why)
+
+
+def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """A distance between two camera poses, m: centre distance plus the optical axes' angle
+    scaled by the measuring distance (what the angle moves the aim point by)."""
+    from app.workflow import MEASURING_DISTANCE
+
+    cos = max(-1.0, min(1.0, float(T_a[:3, 2] @ T_b[:3, 2])))
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) + MEASURING_DISTANCE * math.acos(cos)
