@@ -248,6 +248,51 @@ def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pyt
     assert summary["worst_after_mm"] < 0.02 and summary["orientation_after_deg"] < 0.0035
 
 
+def test_headless_workflow_finds_a_datum_the_nominal_aim_puts_at_the_border(cal_path: Path) -> None:
+    """Station 2, D drawn from seed 11 within the bounds (±20 mm, ±2°): the nominal aim puts the
+    primary marker at the image border (refused as partial, which stopped auto-align before);
+    Guide moves toward the circles it sees, and the whole workflow compensates."""
+    from app.headless import run_workflow
+
+    with Session(Scenario(name="g", station=2, seed=11), calibration_path=cal_path, spacemouse=False) as s:
+        out = io.StringIO()
+        results = run_workflow(s, out=out)
+    primary, secondary = out.getvalue().split("Working on datum 1 (secondary)", 1)
+    assert "then toward the marker as seen (2 views)" in primary, primary
+    assert "Auto-align done" in primary and "Auto-align done" in secondary
+    assert max(max(h["after_mm"]) for h in results["holes"]) < 0.012  # measured 0.0040 mm
+
+
+def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
+    cal_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A view that shows nothing of the marker: Guide backs off to a farther square-on view, aims
+    at what it sees there and hands auto-align a view it measures. With its views used up it
+    refuses, naming what the last view showed."""
+    from app.session import guidance
+    from app.station.planning import plan_look_at
+    from app.workflow import MEASURING_DISTANCE, MEASURING_TILT
+
+    with Session(Scenario(name="g", station=2, seed=11), calibration_path=cal_path, spacemouse=False) as s:
+        s.set_deadman(True)
+        monkeypatch.setattr(guidance, "GUIDE_MAX_VIEWS", 1)
+        with pytest.raises(StepError) as info:
+            s.guide_from_model()
+        assert info.value.missing == "marker_in_view" and "after 1 view(s) (partial: " in str(info.value)
+        monkeypatch.setattr(guidance, "GUIDE_MAX_VIEWS", 6)
+        X, nominal = s._calibration_X(), s.T_B_T_nominal()
+        away = nominal.copy()
+        away[:2, 3] += (0.1, 0.2)  # plain plate there: no circle in view
+        azimuth = guidance._align_azimuths(0)[0]
+        plan = plan_look_at(away, MEASURING_DISTANCE, MEASURING_TILT, azimuth, X, C_previous=s.teleop.state().joints.C)
+        s.set_gizmo_target(plan.T_B_E)
+        assert s.wait_until_still(timeout=30.0), s.motion_md()
+        assert "no_marker" in s.live_view().guidance_md
+        assert s._search_marker(X, nominal, azimuth) == 3  # nothing, the farther view, the measuring view
+        assert s.live_view().in_view
+        assert "Auto-align done" in s.auto_align(wait=True)
+
+
 def test_public_names_stay_importable_from_the_package() -> None:
     """`app.session` is a package of parts; everything callers import lives at its top level."""
     import app.session as pkg
