@@ -2,9 +2,11 @@
 
 The live view renders the ideal camera at the teleop pose, detects the marker and draws the overlay;
 when the marker is not (wholly) in view, the nominal model says where it is (an arrow and a
-suggested jog). `Guidance.guide_from_model` aims the camera from the nominal model (headless);
-`Guidance.auto_align` is the paper's fine adjustment, closed-loop visual servoing from the
-MEASURED datum. All of them work on the session's chosen datum (`WorkflowSteps.select_datum`).
+suggested jog). `Guidance.guide_from_model` aims the camera from the nominal model (headless),
+then, as an operator would, toward the marker where the camera sees it (`app.station.sighting`)
+until the whole marker is measurable; `Guidance.auto_align` is the paper's fine adjustment,
+closed-loop visual servoing from the MEASURED datum. All of them work on the session's chosen
+datum (`WorkflowSteps.select_datum`).
 """
 
 from __future__ import annotations
