@@ -10,6 +10,8 @@ import io
 import json
 import math
 import re
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -291,6 +293,17 @@ def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
         assert s._search_marker(X, nominal, azimuth) == 3  # nothing, the farther view, the measuring view
         assert s.live_view().in_view
         assert "Auto-align done" in s.auto_align(wait=True)
+        # The e-stop stops Guide's motion: pressed while it moves to the other datum.
+        s.select_datum(1)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            guided = pool.submit(s.guide_from_model)
+            deadline = time.monotonic() + 30.0
+            while not s.teleop.state().moving and not guided.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            s.estop()
+            with pytest.raises(StepError) as info:
+                guided.result(timeout=30.0)
+        assert info.value.missing == "estop_clear" and "e-stop" in str(info.value)
 
 
 def test_public_names_stay_importable_from_the_package() -> None:
