@@ -27,6 +27,7 @@ from app.paper import PAPER_TABLE_V_MEAN_MM, PAPER_TABLE_V_MEAN_ORIENTATION_DEG,
 from app.station import CameraOptions, Capture, GroundTruth, Scenario, SimStation, ViewOptions, load_scenario
 from app.station.planning import plan_look_at
 from app.workflow import (
+    DATUM_MATCH_RADIUS,
     MEASURING_DISTANCE,
     MEASURING_TILT,
     CaseScore,
@@ -80,28 +81,50 @@ def aim_capture(
 
     ``station`` needs only what a controller offers (``robot``, ``joints``, ``set_joints``,
     ``capture``): a `SimStation` or the Monte-Carlo study's truth-free `app.study.cell.Controller`.
-    Tries the azimuths in turn until a view is accepted; raises the last `RefusedView` or
-    `UnreachableError` when none is.
+    Tries the azimuths in turn until a view is accepted. When the datum's own azimuths (the
+    default: a coarse aim) are all refused, it tries them once more at the marker where the first
+    refused view saw it (`app.station.sighting`: a datum the deviation put at the image border, as
+    ±2° can); an explicit ``azimuths`` list is a planned view, refused as it is. Raises the last
+    `RefusedView` or `UnreachableError` when no view is accepted.
     """
+    from app.station.sighting import sight_marker
+
     error: Exception | None = None
-    for azimuth in azimuths or DATUM_AZIMUTHS[datum]:
-        try:
-            plan = plan_look_at(
-                T_B_T_guess, distance, tilt, azimuth, X, robot=station.robot, C_previous=station.joints.C
-            )
-            station.set_joints(plan.joints)
-            capture = station.capture()
-            return capture, measure_datum(
-                capture,
-                X,
-                station=station.station,
-                datum=datum,
-                T_B_T_expected=T_B_T_guess,
-                intrinsics=intrinsics,
-                limits=limits,
-            )
-        except (RefusedView, UnreachableError) as exc:
-            error = exc
+    aim = T_B_T_guess
+    for look in range(2):
+        refused: Capture | None = None
+        for azimuth in azimuths or DATUM_AZIMUTHS[datum]:
+            capture = None
+            try:
+                plan = plan_look_at(aim, distance, tilt, azimuth, X, robot=station.robot, C_previous=station.joints.C)
+                station.set_joints(plan.joints)
+                capture = station.capture()
+                return capture, measure_datum(
+                    capture,
+                    X,
+                    station=station.station,
+                    datum=datum,
+                    T_B_T_expected=T_B_T_guess,
+                    intrinsics=intrinsics,
+                    limits=limits,
+                )
+            except RefusedView as exc:
+                error, refused = exc, refused or capture
+            except UnreachableError as exc:
+                error = exc
+        if look or refused is None or azimuths is not None:
+            break
+        seen = sight_marker(
+            refused.rgb,
+            refused.camera,
+            np.asarray(refused.T_B_E) @ X,
+            aim,
+            p_B_expected=T_B_T_guess[:3, 3],
+            radius=DATUM_MATCH_RADIUS,
+        )
+        if seen is None:
+            break
+        aim = seen.aim(aim)
     assert error is not None
     raise error
 

@@ -280,8 +280,7 @@ class Guidance(Preconditions):
                 capture.rgb, capture.camera, T_B_C, guess, p_B_expected=nominal[:3, 3], radius=DATUM_MATCH_RADIUS
             )
             if seen is not None:
-                guess = guess.copy()
-                guess[:3, 3] = seen.p_B
+                guess = seen.aim(guess)
                 distance, tilt, at_backoff = MEASURING_DISTANCE, MEASURING_TILT, False
             elif not backed_off:
                 distance, tilt = GUIDE_BACKOFF

@@ -37,6 +37,12 @@ class Sighting:
     circles: int
     offset: float
 
+    def aim(self, T_B_T: np.ndarray) -> np.ndarray:
+        """``T_B_T`` (4x4, the guess the rays were met with) moved to the sighting: where to look next."""
+        T = np.array(T_B_T, dtype=float)
+        T[:3, 3] = self.p_B
+        return T
+
 
 def sight_marker(
     image: np.ndarray,
