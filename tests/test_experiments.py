@@ -89,3 +89,25 @@ def test_cli_refuses_a_bad_scenario_naming_the_key(tmp_path) -> None:
     assert "deviation.rotation_deg[1]" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_a_coarse_aim_finds_a_datum_the_deviation_put_at_the_image_border() -> None:
+    """A deviation at a corner of the bounds (+20 mm on each axis, -2°, +2°, -2°) at station 1: every
+    azimuth aimed at the nominal primary datum is refused (the marker at the image border); the
+    coarse aim then looks where it saw the marker, and measures it where it truly is."""
+    from app.experiments import DATUM_AZIMUTHS, aim_capture
+    from app.workflow import T_B_T_nominal
+    from robot.track import Deviation
+    from vision.exceptions import RefusedView
+
+    D = Deviation((0.02, 0.02, 0.02), *np.radians([-2.0, 2.0, -2.0]))
+    with SimStation(1, deviations={1: D}, seed=1) as station:
+        nominal = T_B_T_nominal(1, 0)
+        for azimuth in DATUM_AZIMUTHS[0]:
+            with pytest.raises(RefusedView):
+                aim_capture(station, T_E_C_MOUNT, 0, T_B_T_guess=nominal, azimuths=[azimuth])
+        _, m = aim_capture(station, T_E_C_MOUNT, 0, T_B_T_guess=nominal)
+        truth = station.truth()
+    T_B_T_true = np.linalg.inv(truth.T_W_B_true) @ truth.T_W_T[(1, 0)]  # B as the robot measures it
+    assert np.linalg.norm(m.T_B_T[:3, 3] - T_B_T_true[:3, 3]) < 0.005e-3  # measured 0.0017 mm
+    assert np.linalg.norm(nominal[:3, 3] - T_B_T_true[:3, 3]) > 0.1  # the nominal model is 131 mm off

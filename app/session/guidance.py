@@ -44,7 +44,8 @@ miss or better; measured over seeded deviations at the bounds, 2 views at most).
 GUIDE_BACKOFF = (0.45, 0.0)
 """Distance (m) and tilt (rad) Guide backs off to when the nominal view shows nothing of the
 marker: square-on from 0.45 m the 60° camera sees ±0.26 m of plate around the aim point, more than
-the deviation bounds move a datum (≤ ~0.09 m), and the circles are still ~6 px across."""
+the deviation bounds move a datum (0.13 m at a corner of the bounds), and the circles are still
+~6 px across."""
 
 GUIDE_MIN_MOVE = 0.002
 """A re-aim closer than this to the refused view (m, `_pose_gap`) would show the same: Guide stops."""
