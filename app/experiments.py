@@ -27,6 +27,8 @@ from app.paper import PAPER_TABLE_V_MEAN_MM, PAPER_TABLE_V_MEAN_ORIENTATION_DEG,
 from app.station import CameraOptions, Capture, GroundTruth, Scenario, SimStation, ViewOptions, load_scenario
 from app.station.planning import plan_look_at
 from app.workflow import (
+    DATUM_AZIMUTHS,
+    FUSION_TILTS,
     MEASURING_DISTANCE,
     MEASURING_TILT,
     CaseScore,
@@ -43,10 +45,6 @@ from robot.errors import UnreachableError
 from robot.track import PAPER_CASES
 from vision.exceptions import RefusedView
 from vision.pose import PoseLimits, marker_in_base, stock_baseline
-
-DATUM_AZIMUTHS = {0: (math.pi / 2, math.pi, 1.5 * math.pi), 1: (math.pi / 2, 0.0, -math.pi / 2)}
-"""Tilt directions (rad, in the marker frame) tried per datum, in order: each keeps the camera on
-the side away from the plate's other datum, so that one stays out of the picture."""
 
 
 def log(message: str) -> None:
@@ -129,13 +127,6 @@ def aim_and_measure(
         intrinsics=intrinsics,
     )
     return View(capture, station.truth(), measurement)
-
-
-FUSION_TILTS = (math.radians(22.0), math.radians(38.0))
-"""Extra views of each datum for the fusion (`fuse_datum`), at each of its `DATUM_AZIMUTHS`:
-around the measuring tilt (30°), inside the calibration envelope. Measured (realistic camera
-errors, 1.5 grey noise, 15 cases): worst hole error p95 0.0178 mm from one view, 0.0055 mm fused
-over 5–7 views."""
 
 
 def measure_plate(

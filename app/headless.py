@@ -1,9 +1,10 @@
 """`trimule serve --headless`: the browser workflow scripted, no browser (same `app.session.Session`).
 
 calibrate or load X → for each datum of the plate (primary, then secondary): guide (from the
-nominal model) → auto-align → capture → estimate; then compensate (one M over both datums) →
-preview, printing each step's message and the per-hole error table; the scripted operator holds
-the deadman throughout, so every motion still goes through the teleop loop's limits.
+nominal model) → auto-align → capture → estimate → add views (fused with the estimate); then
+compensate (one M over both datums) → preview, printing each step's message and the per-hole
+error table; the scripted operator holds the deadman throughout, so every motion still goes
+through the teleop loop's limits.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ HEADLESS_DATUMS = (0, 1)
 """The datums measured before compensating: primary and secondary (`robot.job.T_P_datum`)."""
 
 
-def run_workflow(session: Session, *, calibrate: bool | None = None, out=None) -> dict:
+def run_workflow(session: Session, *, calibrate: bool | None = None, views: bool = True, out=None) -> dict:
     """Drive one session through the whole workflow, measuring every datum of `HEADLESS_DATUMS`;
     returns `Session.results`.
 
@@ -26,6 +27,8 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, out=None) -
         session: a fresh session (its scenario decides station and deviation).
         calibrate: True runs the hand-eye routine; False requires a loaded calibration; None
             (default) calibrates only if nothing was loaded at start.
+        views: after each datum's estimate, Add views (more views of it, fused with the estimate);
+            False measures each datum from its one aligned view, as the paper does.
         out: where the step messages go (default: ``sys.stdout`` at call time, so redirections
             made after import, such as pytest's capture, are honoured).
 
@@ -50,6 +53,8 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, out=None) -
             say(session.auto_align(wait=True))
             say(session.capture())
             say(session.estimate())
+            if views:
+                say(session.add_views(wait=True))
         say(session.compensate())
     finally:
         session.set_deadman(False)

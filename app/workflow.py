@@ -45,6 +45,16 @@ MEASURING_TILT = math.radians(30.0)
 """Tilt of the line of sight from the plate normal for a measurement: 20–40° removes the planar
 pose ambiguity and cuts the depth-direction error several-fold (notes, peers-and-accuracy §4)."""
 
+DATUM_AZIMUTHS = {0: (math.pi / 2, math.pi, 1.5 * math.pi), 1: (math.pi / 2, 0.0, -math.pi / 2)}
+"""Tilt directions (rad, in the marker frame) tried per datum, in order: each keeps the camera on
+the side away from the plate's other datum, so that one stays out of the picture."""
+
+FUSION_TILTS = (math.radians(22.0), math.radians(38.0))
+"""Extra views of each datum for the fusion (`fuse_datum`), at each of its `DATUM_AZIMUTHS`:
+around the measuring tilt (30°), inside the calibration envelope. Measured (realistic camera
+errors, 1.5 grey noise, 15 cases): worst hole error p95 0.0178 mm from one view, 0.0055 mm fused
+over 5–7 views."""
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -78,13 +88,16 @@ def T_B_T_nominal(station: int, datum: int = 0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DatumMeasurement:
-    """One datum measured from one view.
+    """One datum measured from one view, or fused over several (`fuse_datum`).
 
     Attributes:
         station, datum: which marker (``robot.job.T_P_datum`` indices).
         T_B_T: measured marker pose in B (paper eq. 6: ``T_B_E @ X @ T_C_T``), m.
-        measurement: the detection (with quality report and overlay inputs) and the pose estimate.
-        T_B_E: the controller pose of the view.
+        measurement: the detection (with quality report and overlay inputs) and the pose estimate
+            of the (first) view.
+        T_B_E: the controller pose of the (first) view.
+        views: how many views the pose explains (1 for a single view).
+        fused_covariance_B: of a fused pose, the 6x6 covariance of (δθ, δt) in B (rad, m).
     """
 
     station: int
@@ -92,10 +105,15 @@ class DatumMeasurement:
     T_B_T: np.ndarray
     measurement: Measurement
     T_B_E: np.ndarray
+    views: int = 1
+    fused_covariance_B: np.ndarray | None = None
 
     @property
     def covariance_B(self) -> np.ndarray | None:
-        """6x6 covariance of (δθ, δt) of the marker pose rotated into B (rad, m), if known."""
+        """6x6 covariance of (δθ, δt) of the marker pose in B (rad, m), if known: the fusion's, or
+        the single view's rotated from camera axes."""
+        if self.fused_covariance_B is not None:
+            return self.fused_covariance_B
         cov_C = self.measurement.pose.covariance
         if cov_C is None:
             return None
@@ -185,9 +203,10 @@ def fuse_datum(
     intrinsics: Intrinsics | None = None,
     layout: MarkerLayout = DEFAULT_LAYOUT,
 ) -> DatumMeasurement:
-    """One datum from several views of it: the pose that explains every view's circle centres at
-    once (`vision.pose.fuse_views`, least squares on all reprojection residuals, started from the
-    first view's pose); the first measurement's detection and pose are kept for the reports.
+    """One datum from several single-view measurements of it: the pose that explains every view's
+    circle centres at once (`vision.pose.fuse_views`, least squares on all reprojection residuals,
+    started from the first view's pose), with its covariance and view count; the first
+    measurement's detection and pose are kept for the reports.
 
     ``camera`` is the camera the measurements used (the calibrated one when ``intrinsics`` carry
     it); ``intrinsics`` also give the marker's scale.
@@ -206,7 +225,15 @@ def fuse_datum(
         lay,
         T_B_T_init=first.T_B_T,
     )
-    return DatumMeasurement(first.station, first.datum, fused.T_B_T, first.measurement, first.T_B_E)
+    return DatumMeasurement(
+        first.station,
+        first.datum,
+        fused.T_B_T,
+        first.measurement,
+        first.T_B_E,
+        views=len(measurements),
+        fused_covariance_B=fused.covariance,
+    )
 
 
 def fit_compensation(measurements: Sequence[DatumMeasurement], layout: MarkerLayout = DEFAULT_LAYOUT) -> BestFit:

@@ -135,10 +135,11 @@ def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Pa
         res = run_workflow(s, out=io.StringIO())
     headless = compensated_trajectory(0, np.array(res["compensation"]["M"]))
     ours = np.array([p["T_B_E"] for p in path["poses"]])
-    # Both self-calibrate K and X (each from its own images), then measure each datum: the
-    # headless session from its auto-aligned view, the dataset from its views fused by reprojection.
+    # Both self-calibrate K and X (each from its own images), then fuse each datum's views by
+    # reprojection: the headless session its aligned view and Add views' six, the dataset its two.
+    assert [e["views"] for e in res["estimates"]] == [6, 6]
     gap = np.linalg.norm(headless[:, :3, 3] - ours[:, :3, 3], axis=1).max()
-    assert gap < 0.01e-3  # measured 0.0029 mm (0.0117 mm when the dataset's views were averaged as poses)
+    assert gap < 0.01e-3  # measured 0.0042 mm (0.0117 mm with one headless view and pose-averaged dataset views)
 
 
 def test_measure_uses_the_calibrated_marker_scale(chain: Path, tmp_path: Path) -> None:

@@ -257,6 +257,9 @@ def test_session_on_a_real_camera_without_poses_uses_the_simulated_robot(clip) -
         with pytest.raises(StepError, match="no ground truth|has none"):
             session._compensation = object()  # a fit exists: preview still needs the simulator's truth
             session.preview()
+        with pytest.raises(StepError) as info:  # the robot program drives only the simulated camera
+            session.add_views()
+        assert info.value.missing == "simulated_robot" and "capture and estimate each view yourself" in str(info.value)
 
 
 def test_a_frame_beyond_the_pose_log_is_shown_but_not_captured(tmp_path: Path, clip) -> None:

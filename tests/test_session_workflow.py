@@ -72,6 +72,7 @@ def test_missing_preconditions_refuse_and_change_nothing(s1_session: Session) ->
         (s.compensate, "estimate"),
         (s.preview, "compensation"),
         (s.auto_align, "calibration"),
+        (s.add_views, "calibration"),
         (s.capture, "marker_in_view"),  # at home the S1 datum is outside the image
         (lambda: s.jog_translate(0, 0.01), "deadman"),
         (lambda: s.load_calibration("/nonexistent/calibration.json"), "calibration_file"),
@@ -163,6 +164,9 @@ def test_two_datums_fit_one_m_and_a_station_move_clears_them(cal_path: Path) -> 
         with pytest.raises(StepError) as info:
             s.select_datum(2)
         assert info.value.missing == "valid_datum" and s.status().datum == 0
+        with pytest.raises(StepError) as info:
+            s.add_views()
+        assert info.value.missing == "estimate"
         assert "datum 1 (secondary)" in _measure_datum(s, 0)  # the message offers the other datum
         assert "M from 1 datum (0 primary), 20 points" in s.compensate()
         single = _worst_after_mm(s)
@@ -177,9 +181,22 @@ def test_two_datums_fit_one_m_and_a_station_move_clears_them(cal_path: Path) -> 
         doc = json.loads(s.results_json())
         assert doc["compensation"]["datums"] == [0, 1] and [e["datum"] for e in doc["estimates"]] == [0, 1]
         assert "40 points" in s.estimate_md() and s.estimate_md().count("Datum T in B") == 2
+        # Add views: the robot takes more views of datum 1 and fuses them with its estimate, then
+        # comes back; Compensate is to be run again.
+        start = s.teleop.state().T_B_E
+        message = s.add_views(wait=True)
+        fused = s._estimates[1]
+        assert "datum 1 (secondary) fused over" in message and fused.views >= 5, message
+        assert np.allclose(s.teleop.state().T_B_E, start, atol=1e-6)
+        assert s.status().steps["compensate"] is False and "fused over" in s.estimate_md()
+        single_sigma = np.sqrt(np.diag(s._view_sets[1][0].covariance_B)[3:]).max()
+        assert np.sqrt(np.diag(fused.covariance_B)[3:]).max() < single_sigma
+        s.compensate()
+        assert [e["views"] for e in s.results()["estimates"]] == [1, fused.views]
+        assert _worst_after_mm(s) < 0.004  # measured 0.0011 mm (0.0065 mm with datum 1 from one view)
         s.capture()  # datum 1 again: its estimate is replaced, not added
         s.estimate()
-        assert s.status().estimated_datums == (0, 1)
+        assert s.status().estimated_datums == (0, 1) and s._estimates[1].views == 1
         assert "M from 2 datums (0 primary, 1 secondary), 40 points" in s.compensate()
         s.move_to_station(3)
         assert s.status().estimated_datums == () and s.status().datum == 1  # the choice stays
@@ -229,7 +246,8 @@ def test_deviation_choices_and_station_moves(s1_session: Session) -> None:
 
 def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     """`trimule serve --headless --scenario FILE`: no calibration file in the working directory, so
-    it calibrates, then guides, aligns, captures, estimates and compensates, and prints the table."""
+    it calibrates, then guides, aligns, captures, estimates, adds views and compensates, and prints
+    the table."""
     from app.cli import main
 
     monkeypatch.chdir(tmp_path)
@@ -244,8 +262,10 @@ def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pyt
     assert "Auto-align done after" in out.split("datum 1 (secondary)", 1)[1]  # both datums measured
     assert "M from 2 datums (0 primary, 1 secondary), 40 points" in out
     summary = json.loads(out.strip().splitlines()[-1])
-    # Measured 0.0075 mm / 0.0011° (S2, case b, calibrated in the run with seed 3).
-    assert summary["worst_after_mm"] < 0.02 and summary["orientation_after_deg"] < 0.0035
+    assert "datum 0 (primary) fused over" in out and "datum 1 (secondary) fused over" in out  # Add views
+    # Measured 0.0009 mm / 0.00034° (S2, case b, calibrated in the run with seed 3); from one
+    # view per datum (before Add views) it was 0.0075 mm / 0.0011°.
+    assert summary["worst_after_mm"] < 0.003 and summary["orientation_after_deg"] < 0.001
 
 
 def test_public_names_stay_importable_from_the_package() -> None:

@@ -207,6 +207,10 @@ def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibrati
         wait_text(page, r"^Captured: 20/20 circles")
         page.get_by_role("button", name="Estimate pose").click()
         wait_text(page, r"Datum T in B")
+        page.get_by_role("button", name="Add views").click()  # the robot program, through the teleop loop
+        fused = page.locator("p").filter(has_text=re.compile(r"datum 0 \(primary\) fused over \d views")).first
+        fused.wait_for(timeout=120_000)  # six robot moves at the teleop speed caps
+        assert app.session.teleop.state().target is None and app.session._estimates[0].views >= 4
         page.get_by_role("button", name="Compensate").click()
         wait_text(page, r"^M computed: M from 1 datum \(0 primary\), 20 points")
         check_preview_is_visible(page, app, camera)

@@ -1,8 +1,8 @@
 """The `Session` façade: construction, lifecycle, station and scenario, and the 3D drawing.
 
 The session is one object (the UI and the headless run share it) assembled from its parts:
-`steps` (workflow steps and preconditions), `motion`, `guidance`, `runner` (threads) and
-`reports`; their shared state is declared in `state`. The measurement sees only what a real
+`steps` (workflow steps and preconditions), `views` (Add views), `motion`, `guidance`, `runner`
+(threads) and `reports`; their shared state is declared in `state`. The measurement sees only what a real
 controller would (images, depth, ``T_B_E`` from FK, the calibrated X, the nominal workpiece);
 the ground truth the station keeps (D, true camera) is used only to score the preview and to
 draw the 3D scene.
@@ -24,6 +24,7 @@ from app.session.motion import Motion
 from app.session.reports import Reports
 from app.session.runner import StepRunner
 from app.session.steps import StepError, WorkflowSteps, whole_number
+from app.session.views import ExtraViews
 from robot import track
 from robot.kinematics import TriMule
 from robot.track import PAPER_CASES, Deviation, random_deviation
@@ -32,7 +33,7 @@ DEFAULT_CALIBRATION = Path("calibration.json")
 """Where `trimule calibrate` writes X by default; the session loads it at start if present."""
 
 
-class Session(WorkflowSteps, Motion, Guidance, StepRunner, Reports):
+class Session(WorkflowSteps, ExtraViews, Motion, Guidance, StepRunner, Reports):
     """The operator session (see `app.session`).
 
     Args:

@@ -21,9 +21,9 @@ from app.session.steps import STEP_TITLES, Preconditions, StepError
 
 def _align_azimuths(datum: int) -> tuple[float, ...]:
     """View-tilt directions (rad, in the marker frame) tried for a datum, in order
-    (`app.experiments.DATUM_AZIMUTHS`): each keeps the camera on the side away from the plate's
+    (`app.workflow.DATUM_AZIMUTHS`): each keeps the camera on the side away from the plate's
     other datum, so that one stays out of the picture."""
-    from app.experiments import DATUM_AZIMUTHS
+    from app.workflow import DATUM_AZIMUTHS
 
     return tuple(DATUM_AZIMUTHS[datum])
 
@@ -307,16 +307,19 @@ class Guidance(Preconditions):
                 continue
         raise StepError("align", "reachable_pose", "Auto-align: no measuring pose is reachable from here.")
 
-    def _wait_motion(self, timeout: float = 30.0) -> None:
+    def _wait_motion(self, step: str = "align", timeout: float = 30.0) -> None:
+        """Wait until the teleop loop has reached its target and stopped; ``step`` (a `STEP_TITLES`
+        key) names the robot program in the `StepError` raised on e-stop, deadman release or timeout."""
+        title = STEP_TITLES[step].removesuffix(" (optional)")
         t_end = time.monotonic() + timeout
         time.sleep(0.05)
         while time.monotonic() < t_end:
             s = self.teleop.state()
             if self._abort.is_set() or s.estopped:
-                raise StepError("align", "estop_clear", "Auto-align aborted: the e-stop was pressed.")
+                raise StepError(step, "estop_clear", f"{title} aborted: the e-stop was pressed.")
             if not s.armed:
-                raise StepError("align", "deadman", "Auto-align paused: the deadman was released.")
+                raise StepError(step, "deadman", f"{title} paused: the deadman was released.")
             if s.target is None and not s.moving:
                 return
             time.sleep(0.02)
-        raise StepError("align", "reachable_pose", "Auto-align: the robot did not reach the measuring pose in time.")
+        raise StepError(step, "reachable_pose", f"{title}: the robot did not reach its next pose in time.")

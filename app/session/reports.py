@@ -183,7 +183,15 @@ def _estimate_dict(m: DatumMeasurement) -> dict[str, Any]:
         "reprojection_rms_px": pose.rms_px,
         "tilt_deg": math.degrees(pose.tilt_rad),
         "quality": m.measurement.detection.quality.as_dict(),
+        "views": m.views,
+        **({"std_fused_B": _fused_std(m.fused_covariance_B)} if m.fused_covariance_B is not None else {}),
     }
+
+
+def _fused_std(cov_B: np.ndarray) -> dict[str, list[float]]:
+    """1σ of a fused pose from its 6x6 (δθ, δt) covariance in B: ``translation_mm``, ``rotation_deg``."""
+    sd = np.sqrt(np.clip(np.diag(cov_B), 0.0, None))
+    return {"translation_mm": (sd[3:] * 1e3).tolist(), "rotation_deg": np.degrees(sd[:3]).tolist()}
 
 
 def _estimate_text(m: DatumMeasurement, label: str) -> str:
@@ -194,13 +202,22 @@ def _estimate_text(m: DatumMeasurement, label: str) -> str:
     std_t = pose.std_translation_m * 1e3
     std_r = np.degrees(pose.std_rotation_rad)
     q = m.measurement.detection.quality
+    if m.fused_covariance_B is not None:
+        f = _fused_std(m.fused_covariance_B)
+        (a, b, c), (u, v, w) = f["translation_mm"], f["rotation_deg"]
+        sigma = f"fused over {m.views} views, 1σ (B axes): {a:.4f} / {b:.4f} / {c:.4f} mm, {u:.4f} / {v:.4f} / {w:.4f}°"
+    else:
+        sigma = (
+            f"1σ (camera axes): {std_t[0]:.3f} / {std_t[1]:.3f} / {std_t[2]:.3f} mm, "
+            f"{std_r[0]:.4f} / {std_r[1]:.4f} / {std_r[2]:.4f}°"
+        )
     return (
         f"**Datum T in B** ({label}): ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) mm, "
         f"normal ({n[0]:.5f}, {n[1]:.5f}, {n[2]:.5f})  \n"
-        f"1σ (camera axes): {std_t[0]:.3f} / {std_t[1]:.3f} / {std_t[2]:.3f} mm, "
-        f"{std_r[0]:.4f} / {std_r[1]:.4f} / {std_r[2]:.4f}°  \n"
-        f"Quality: {q.circles_found}/{q.circles_expected} circles, reprojection rms {pose.rms_px:.3f} px, "
-        f"tilt {math.degrees(pose.tilt_rad):.1f}°, blur σ {q.blur_sigma_px:.2f} px"
+        f"{sigma}  \n"
+        f"Quality{' (first view)' if m.views > 1 else ''}: {q.circles_found}/{q.circles_expected} circles, "
+        f"reprojection rms {pose.rms_px:.3f} px, tilt {math.degrees(pose.tilt_rad):.1f}°, "
+        f"blur σ {q.blur_sigma_px:.2f} px"
     )
 
 

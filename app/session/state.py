@@ -93,7 +93,11 @@ class SessionState:
     """Ground truth of the station at the last capture (scores the preview only)."""
     _detection: Any
     _estimates: dict[int, Any]
-    """datum -> its `app.workflow.DatumMeasurement` at the current station (the latest replaces)."""
+    """datum -> its `app.workflow.DatumMeasurement` at the current station: the latest Estimate's,
+    or its fusion with the views Add views took."""
+    _view_sets: dict[int, list[Any]]
+    """datum -> the single-view measurements its estimate explains (Estimate starts it, Add
+    views extends it)."""
     _compensation: Any
     """(best fit over every estimated datum, compensated path in B) or None."""
     _preview: dict[str, Any] | None
@@ -122,7 +126,11 @@ class SessionState:
     def _reset_measurement(self) -> None:
         self._capture = None
         self._truth = None
-        self._estimates = {}
+        self._clear_estimates()
+
+    def _clear_estimates(self) -> None:
+        """Drop every datum's estimate and views, and what was computed from them."""
+        self._estimates, self._view_sets = {}, {}
         self._compensation = None
         self._preview = None
 

@@ -28,6 +28,7 @@ STEP_TITLES = {
     "align": "Auto-align (optional)",
     "capture": "Capture marker",
     "estimate": "Estimate pose",
+    "views": "Add views (optional)",
     "compensate": "Compensate",
     "preview": "Preview",
 }
@@ -183,6 +184,7 @@ class WorkflowSteps(Preconditions):
             ) from None
         with self._lock:
             self._estimates[m.datum] = m
+            self._view_sets[m.datum] = [m]
             self._compensation = self._preview = None
             estimated = sorted(self._estimates)
         self._record("estimate", "ok", f"datum {m.datum}: {_pose_text(m.T_B_T)}")
@@ -276,7 +278,7 @@ class WorkflowSteps(Preconditions):
             result = calibrate_in_station(seed=self.scenario.seed)
             with self._lock:
                 self._calibration, self._calibration_source = result, "calibrated in this session"
-                self._estimates, self._compensation, self._preview = {}, None, None
+                self._clear_estimates()
             self._record("calibration", "ok", result.summary())
             return "Hand-eye calibrated: " + result.summary()
 
@@ -302,7 +304,7 @@ class WorkflowSteps(Preconditions):
             raise StepError("calibration", "calibration_file", f"Calibration file {p} refused: {exc}") from None
         with self._lock:
             self._calibration, self._calibration_source = result, f"loaded from {p}"
-            self._estimates, self._compensation, self._preview = {}, None, None
+            self._clear_estimates()
         self._record("calibration", "loaded", str(p))
         self._changed()
         camera = "with the self-calibrated camera" if result.camera is not None else "X only, nominal camera"

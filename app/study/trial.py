@@ -25,14 +25,14 @@ import cv2
 import numpy as np
 
 from app.calibration import T_E_C_DESIGN, plan_views
-from app.experiments import DATUM_AZIMUTHS, FUSION_TILTS, aim_capture
+from app.experiments import aim_capture
 from app.station import Capture, SimStation
 from app.station.cell_errors import ErrorLevels
 from app.station.planning import plan_look_at
 from app.study.cases import CASES
 from app.study.cell import Controller, build_station, trial_seed
 from app.study.methods import METHODS, CaseViews, HandEye, MethodFailure
-from app.workflow import Intrinsics, T_B_T_nominal, score_case
+from app.workflow import DATUM_AZIMUTHS, FUSION_TILTS, Intrinsics, T_B_T_nominal, score_case
 from robot.errors import UnreachableError
 from vision.exceptions import VisionError
 from vision.pose import PoseLimits

@@ -131,6 +131,9 @@ class ClientPanel:
             gui.add_button("Auto-align").on_click(self._guarded(session.auto_align))
             gui.add_button("Capture marker", color="blue").on_click(self._guarded(session.capture))
             gui.add_button("Estimate pose", color="blue").on_click(self._guarded(session.estimate))
+            gui.add_button(
+                "Add views", hint="The robot takes more views of the estimated datum and fuses them with it."
+            ).on_click(self._guarded(session.add_views))
             gui.add_button("Compensate", color="blue").on_click(self._guarded(session.compensate))
             gui.add_button("Preview").on_click(self._guarded(session.preview))
             self._estimate_md = gui.add_markdown("")
