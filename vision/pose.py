@@ -41,7 +41,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Literal, Protocol
 
 import cv2
 import numpy as np
@@ -53,6 +53,30 @@ from vision.compensation import fit_rigid
 from vision.detect import Detection, DetectorConfig, detect_marker, identify, to_grey
 from vision.exceptions import InputError, RefusedView
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+
+class PlanarPoints(Protocol):
+    """A planar target's points in its frame T (z_T = 0): `vision.marker.MarkerLayout`, or
+    `vision.targets.pose.PointSet` for the OpenCV boards and any subset of their points.
+
+    Attributes:
+        count: n.
+        centres: (n, 2) x_T, y_T in metres.
+        radii: (n,) circle radii in metres; 0 for corners, which are then plain pinhole points.
+        points_3d: (n, 3) the centres with z_T = 0.
+    """
+
+    @property
+    def count(self) -> int: ...
+
+    @property
+    def centres(self) -> np.ndarray: ...
+
+    @property
+    def radii(self) -> np.ndarray: ...
+
+    @property
+    def points_3d(self) -> np.ndarray: ...
 
 
 def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
@@ -74,12 +98,12 @@ def _rt_to_T(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     return pose_matrix(cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0], tvec)
 
 
-def project_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> np.ndarray:
+def project_centres(T_C_T: np.ndarray, K: np.ndarray, layout: PlanarPoints) -> np.ndarray:
     """(N, 2) ideal-pinhole images of the circle *centres* (not the ellipse centres)."""
     return _ellipse_centres_many(np.asarray(T_C_T, dtype=float)[None], K, layout, 0.0)[0]
 
 
-def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> np.ndarray:
+def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: PlanarPoints) -> np.ndarray:
     """(N, 2) exact centres of the ellipses that the layout's circles image to (ideal pinhole).
 
     With H = K [r1 r2 t] the plane-to-image homography, a circle (centre m = (a, b, 1), radius
@@ -90,7 +114,7 @@ def ellipse_centres(T_C_T: np.ndarray, K: np.ndarray, layout: MarkerLayout) -> n
     return _ellipse_centres_many(np.asarray(T_C_T, dtype=float)[None], K, layout, 1.0)[0]
 
 
-def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float) -> np.ndarray:
+def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: PlanarPoints, radius_scale: float) -> np.ndarray:
     # (P, 4, 4) poses → (P, N, 2); radius_scale 0 gives the projected circle centres. Plain
     # batched matmuls: this runs ~10 times per frame inside Gauss–Newton.
     M = K @ Ts[:, :3]  # (P, 3, 4); with z_T = 0 its columns 0, 1, 3 are the plane → image homography
@@ -103,8 +127,8 @@ def _ellipse_centres_many(Ts: np.ndarray, K: np.ndarray, layout: MarkerLayout, r
     return (num / den[:, None, :]).transpose(0, 2, 1)
 
 
-@lru_cache(maxsize=8)
-def _plane_points_h(layout: MarkerLayout) -> np.ndarray:
+@lru_cache(maxsize=32)
+def _plane_points_h(layout: PlanarPoints) -> np.ndarray:
     """(4, N) circle centres (x_T, y_T, 0, 1), read-only."""
     a = np.vstack([layout.centres.T, np.zeros(layout.count), np.ones(layout.count)])
     a.setflags(write=False)
@@ -117,7 +141,7 @@ _DT = np.array([s * _STEP * e for e in np.eye(3) for s in (1.0, -1.0)])  # (6, 3
 
 
 def _model_and_jacobian(
-    T: np.ndarray, K: np.ndarray, layout: MarkerLayout, radius_scale: float
+    T: np.ndarray, K: np.ndarray, layout: PlanarPoints, radius_scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Model centres (2N,) at T and their Jacobian (2N, 6) w.r.t. (δθ, δt) in C.
 
@@ -142,7 +166,7 @@ def _gauss_newton(
     T: np.ndarray,
     img: np.ndarray,
     K: np.ndarray,
-    layout: MarkerLayout,
+    layout: PlanarPoints,
     radius_scale: float,
     max_iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -250,7 +274,7 @@ def _tilt(T_C_T: np.ndarray) -> float:
 def solve_pnp(
     points_px: np.ndarray,
     camera: CameraModel,
-    layout: MarkerLayout = DEFAULT_LAYOUT,
+    layout: PlanarPoints = DEFAULT_LAYOUT,
     *,
     correct_eccentricity: bool = True,
     max_iterations: int = 5,
@@ -261,8 +285,8 @@ def solve_pnp(
     Args:
         points_px: (N, 2) measured centres in *ideal* (undistorted) pixels, ordered by id.
         camera: the camera (only K is used: the points are already undistorted).
-        layout: the marker layout, or any planar set of circles / points with ``count``, ``centres``,
-            ``radii`` (0 for corners) and ``points_3d`` (`vision.targets.pose.PointSet`).
+        layout: the marker layout, or any planar set of circles / points (`PlanarPoints`: radii 0
+            for corners, `vision.targets.pose.PointSet`).
         correct_eccentricity: remove the perspective offset of ellipse centres (iterated).
         max_iterations: cap on correction iterations (it converges in 2–3).
         pixel_sigma: a-priori centre sigma in pixels for the covariance; None → from residuals.
@@ -566,12 +590,13 @@ def marker_in_base(T_B_E: np.ndarray, X: np.ndarray, T_C_T: np.ndarray) -> np.nd
 
 @dataclass(frozen=True)
 class FusedPose:
-    """Marker pose fused over several views.
+    """Target pose fused over several views.
 
     Attributes:
-        T_B_T: pose of the marker in B (4x4, metres).
-        covariance: 6x6 covariance of (δθ, δt) in B (rad, m).
-        rms_px: per-view rms reprojection residual (ellipse-centre model).
+        T_B_T: pose of the target in B (4x4, metres).
+        covariance: 6x6 covariance of (δθ, δt) in B (rad, m): ``T_B_T = (exp([δθ]×) R, t + δt)``.
+        rms_px: (views,) per-view rms reprojection residual (ideal pixels; the ellipse-centre
+            model for circles, the pinhole for corners).
     """
 
     T_B_T: np.ndarray
@@ -583,31 +608,49 @@ def fuse_views(
     T_B_C: Sequence[np.ndarray],
     points_px: Sequence[np.ndarray],
     camera: CameraModel,
-    layout: MarkerLayout = DEFAULT_LAYOUT,
+    layout: PlanarPoints | Sequence[PlanarPoints] = DEFAULT_LAYOUT,
     *,
     T_B_T_init: np.ndarray | None = None,
 ) -> FusedPose:
-    """One marker pose from several views: least squares on all reprojection residuals.
+    """One target pose from several views: least squares on all views' reprojection residuals.
+
+    The model of each point is the exact image of what the detector measures, in ideal pixels:
+    the centre of the imaged ellipse for a circle (`ellipse_centres`, radius > 0) and the pinhole
+    projection for a corner (radius 0), so the perspective eccentricity of circles is removed by
+    the fit itself, as in `solve_pnp`.
 
     Args:
         T_B_C: per view, the camera pose in B (``T_B_E @ X``), metres.
-        points_px: per view, (N, 2) measured centres in ideal pixels.
-        camera: the camera (K).
-        layout: the marker layout.
-        T_B_T_init: start value; default the chordal mean of per-view PnP poses.
+        points_px: per view, (n_i, 2) measured points in ideal (undistorted) pixels.
+        camera: the camera (K; the points are already undistorted).
+        layout: the target's planar points (`PlanarPoints`): one for every view (our marker, all
+            points seen) or one per view, each with that view's own points in the order of its
+            ``points_px`` (a board's detected subset: ChArUco corners by id).
+        T_B_T_init: start value; default the chordal mean of the per-view PnP poses.
+
+    Raises:
+        InputError: counts or shapes that do not match (named).
     """
-    if len(T_B_C) != len(points_px) or not T_B_C:
-        raise InputError(f"fuse_views: {len(T_B_C)} poses vs {len(points_px)} point sets")
+    n = len(T_B_C)
+    if n != len(points_px) or not n:
+        raise InputError(f"fuse_views: {n} poses vs {len(points_px)} point sets")
+    targets = [layout] * n if hasattr(layout, "centres") else list(layout)  # type: ignore[arg-type]
+    if len(targets) != n:
+        raise InputError(f"fuse_views: {n} views vs {len(targets)} point layouts")
     K = camera.K
     Ts = [_check_pose(T, "T_B_C") for T in T_B_C]
     obs = [np.asarray(p, dtype=float) for p in points_px]
+    for k, (o, t) in enumerate(zip(obs, targets, strict=True)):
+        if o.shape != (t.count, 2):
+            raise InputError(f"fuse_views: points_px[{k}] must be ({t.count}, 2), got {o.shape}")
     if T_B_T_init is None:
-        per = [Ts[i] @ solve_pnp(obs[i], camera, layout).T_C_T for i in range(len(Ts))]
+        per = [Ts[i] @ solve_pnp(obs[i], camera, targets[i]).T_C_T for i in range(n)]
         R0 = Rotation.from_matrix(np.array([T[:3, :3] for T in per])).mean().as_matrix()
         T0 = pose_matrix(R0, np.mean([T[:3, 3] for T in per], axis=0))
     else:
         T0 = _check_pose(T_B_T_init, "T_B_T_init")
     inv = [np.linalg.inv(T) for T in Ts]
+    split = np.cumsum([2 * t.count for t in targets])[:-1]
 
     def apply(x: np.ndarray) -> np.ndarray:
         return pose_matrix(Rotation.from_rotvec(x[:3]).as_matrix() @ T0[:3, :3], T0[:3, 3] + x[3:])
@@ -615,13 +658,15 @@ def fuse_views(
     def resid(x: np.ndarray) -> np.ndarray:
         T = apply(x)
         return np.concatenate(
-            [(ellipse_centres(Ti @ T, K, layout) - o).ravel() for Ti, o in zip(inv, obs, strict=True)]
+            [
+                (_ellipse_centres_many((Ti @ T)[None], K, t, 1.0)[0] - o).ravel()
+                for Ti, t, o in zip(inv, targets, obs, strict=True)
+            ]
         )
 
     sol = least_squares(resid, np.zeros(6), method="lm", xtol=1e-14, ftol=1e-14)
     T = apply(sol.x)
-    r = sol.fun.reshape(len(Ts), -1, 2)
-    rms = np.sqrt(np.mean(np.sum(r**2, axis=2), axis=1))
+    rms = np.array([_rms(r.reshape(-1, 2)) for r in np.split(sol.fun, split)])
     dof = max(sol.fun.size - 6, 1)
     s2 = max(float(sol.fun @ sol.fun) / dof, 1e-8)
     cov = s2 * np.linalg.inv(sol.jac.T @ sol.jac)

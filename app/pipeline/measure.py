@@ -23,10 +23,12 @@ from scipy.spatial.transform import Rotation
 
 from app.dataset import Dataset, DatasetError, read_dataset
 from app.pipeline.observe import Observation, camera_model, observe_all
+from vision.camera import CameraModel
 from vision.handeye import write_json_atomic
-from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
+from vision.marker import DEFAULT_LAYOUT, scaled_layout
 from vision.pose import fuse_views
 from vision.rigid import project_poses
+from vision.targets.pose import PointSet
 
 FORMAT = "trimule-measurement/1"
 
@@ -59,21 +61,29 @@ def _scatter(T: np.ndarray, F: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.mean(tr**2))), float(np.sqrt(np.mean(rot**2)))
 
 
-def fuse_datum_views(obs: list[Observation], X: np.ndarray, camera: Any, layout: MarkerLayout | None) -> dict[str, Any]:
+def fuse_datum_views(obs: list[Observation], X: np.ndarray, camera: CameraModel | None) -> dict[str, Any]:
     """One datum's pose in B from its views: the datum record of the measurement document.
 
     Args:
         obs: the datum's measured views (each with ``view.T_B_E``, 4x4 m).
         X: T_E_C (4x4, m).
-        camera: the camera the views were measured with (`vision.camera.CameraModel`), or None.
-        layout: our marker as printed, when the target is ours (then the views' ideal-pixel
-            circle centres are fused by reprojection); None: mean of the per-view poses.
+        camera: the camera the views were measured with, or None.
+
+    With a camera and every view's image points (any target kind measured from images), each
+    view's own points (its ids' object points in T with their radii: circles, or corners at 0)
+    are fused by reprojection (`vision.pose.fuse_views`); else the mean of the per-view poses.
+
+    Raises:
+        vision.exceptions.InputError: a view's target points are not planar in T (named).
     """
     per_view = np.array([o.view.T_B_E @ X @ o.T_C_T for o in obs])
     record: dict[str, Any] = {}
-    if layout is not None and camera is not None and all(o.image_points is not None for o in obs):
+    if camera is not None and all(
+        o.image_points is not None and o.object_points is not None and o.radii is not None for o in obs
+    ):
+        points = [PointSet.from_points_3d(o.object_points, o.radii, f"view {o.view.name}") for o in obs]
         fused = fuse_views(
-            [o.view.T_B_E @ X for o in obs], [o.image_points for o in obs], camera, layout, T_B_T_init=per_view[0]
+            [o.view.T_B_E @ X for o in obs], [o.image_points for o in obs], camera, points, T_B_T_init=per_view[0]
         )
         F = fused.T_B_T
         sd = np.sqrt(np.clip(np.diag(fused.covariance), 0.0, None))
@@ -111,7 +121,6 @@ def measure_dataset(ds: Dataset, calibration: dict[str, Any] | None = None) -> d
     camera = (calibration or {}).get("camera")
     if camera is None and ds.camera is not None:
         camera = camera_model(ds.camera.K, ds.camera.dist, ds.camera.width, ds.camera.height)
-    ours = ds.target["kind"] == "trimule-marker"
     layout = scaled_layout(DEFAULT_LAYOUT, float((calibration or {}).get("target_scale", 1.0)))
     obs, refused = observe_all(ds, camera, layout=layout)
     X = None if calibration is None else np.asarray(calibration["X"])
@@ -141,9 +150,8 @@ def measure_dataset(ds: Dataset, calibration: dict[str, Any] | None = None) -> d
     if X is not None:
         datum_of = {id(o): (o.view.datum if o.view.datum is not None else 0) for o in obs}
         fuse = [o for o in obs if o.view.role != "calibration"] or obs
-        fused_layout = layout if ours else None
         doc["datums"] = [
-            {"id": d, **fuse_datum_views([o for o in fuse if datum_of[id(o)] == d], X, camera, fused_layout)}
+            {"id": d, **fuse_datum_views([o for o in fuse if datum_of[id(o)] == d], X, camera)}
             for d in sorted({datum_of[id(o)] for o in fuse})
         ]
     return doc

@@ -29,9 +29,12 @@ class Observation:
         view: the dataset view.
         T_C_T: target pose in the camera (4x4, metres).
         rms_px: reprojection RMS of the target points (None for a pose given by the file).
-        image_points: (n, 2) detected points, ideal (undistorted) pixels, or None.
+        image_points: (n, 2) detected points in ideal (undistorted) pixels, as the ideal-pinhole
+            model of `vision.pose.fuse_views` sees them (`vision.targets.TargetPose.ideal_px`), or None.
         object_points: (n, 3) the same points in the target frame T (metres, nominal), or None.
         raw_points: (n, 2) the same points as imaged (distorted pixels), or None.
+        radii: (n,) circle radius of each point in T (metres; the one the pose used), 0 for
+            corners, or None.
     """
 
     view: DatasetView
@@ -40,6 +43,7 @@ class Observation:
     image_points: np.ndarray | None = None
     object_points: np.ndarray | None = None
     raw_points: np.ndarray | None = None
+    radii: np.ndarray | None = None
 
 
 def camera_model(K: np.ndarray, dist: np.ndarray, width: int, height: int) -> CameraModel:
@@ -87,6 +91,7 @@ def observe(
             d.centres_ideal_px,
             np.asarray(layout.points_3d),
             d.centres_px,
+            np.asarray(layout.radii),
         )
     return _observe_board(ds, view, rgb, camera)
 
@@ -99,8 +104,9 @@ def _observe_board(ds: Dataset, view: DatasetView, rgb: np.ndarray, camera: Came
     est = targets.estimate_target_pose(det, spec, camera.K, np.asarray(camera.dist))
     obj = targets.object_points(spec)[np.asarray(det.point_ids)]
     raw = np.asarray(det.image_points, dtype=float).reshape(-1, 2)
-    ideal = cv2.undistortPoints(raw.reshape(-1, 1, 2), camera.K, np.asarray(camera.dist), P=camera.K).reshape(-1, 2)
-    return Observation(view, np.asarray(est.T_C_T), float(est.reprojection_rms_px), ideal, obj, raw)
+    return Observation(
+        view, np.asarray(est.T_C_T), float(est.reprojection_rms_px), est.ideal_px, obj, raw, est.points.radii
+    )
 
 
 def observe_all(

@@ -28,7 +28,7 @@ import numpy as np
 
 from vision.camera import CameraModel
 from vision.exceptions import InputError, RefusedView
-from vision.pose import PoseEstimate, solve_pnp
+from vision.pose import PoseEstimate, ellipse_centres, solve_pnp
 from vision.targets.detection import TargetDetection
 from vision.targets.spec import CIRCLE_KINDS, TargetSpec, object_points
 
@@ -58,6 +58,21 @@ class PointSet:
         p.setflags(write=False)
         object.__setattr__(self, "_points", p)
 
+    @classmethod
+    def from_points_3d(cls, points_T: np.ndarray, radii: np.ndarray | float, name: str = "target") -> PointSet:
+        """From (n, 3) points in T that must lie on the plane z_T = 0 (to 1 nm); radii as above.
+
+        Raises:
+            InputError: not (n, 3), or a point off the plane (named, with its z).
+        """
+        p = np.asarray(points_T, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise InputError(f"{name}: points in T must be (n, 3), got {p.shape}")
+        if len(p) and float(np.abs(p[:, 2]).max()) > 1e-9:
+            k = int(np.argmax(np.abs(p[:, 2])))
+            raise InputError(f"{name}: point {k} has z_T = {p[k, 2]:.3g} m; a planar target needs z_T = 0")
+        return cls(p[:, :2], radii, name)
+
     @property
     def count(self) -> int:
         return len(self.centres)
@@ -79,6 +94,11 @@ class TargetPose:
         radius_m: circle radius the eccentricity model used (0 for corners).
         estimate: the underlying `vision.pose.PoseEstimate` (ideal-pixel residuals, covariance,
             planar-twin ratio, eccentricity offsets).
+        points: the planar points fitted (``point_ids``' object points, with the radii used).
+        ideal_px: (n, 2) the measured points as the ideal-pinhole model of `vision.pose`
+            (`ellipse_centres` / `vision.pose.fuse_views`) sees them: undistorted, and for circles
+            under distortion less the bending of their imaged regions at ``T_C_T``
+            (`_distorted_circle_centroids`; it varies with the pose only to second order).
     """
 
     T_C_T: np.ndarray
@@ -87,6 +107,8 @@ class TargetPose:
     point_ids: np.ndarray
     radius_m: float
     estimate: PoseEstimate
+    points: PointSet
+    ideal_px: np.ndarray
 
 
 def _camera(K: np.ndarray, dist: np.ndarray | None, size: tuple[int, int]) -> CameraModel:
@@ -156,10 +178,12 @@ def estimate_target_pose(
     T = est.T_C_T
     if circles and cam.has_distortion:
         T, res = _refine_distorted_circles(T, measured, cam, pts)
+        bend = cam.undistort_pixels(_distorted_circle_centroids(T, cam, pts)) - ellipse_centres(T, cam.K, pts)
+        ideal = ideal - bend
     else:
         res = measured - _distort(ideal - est.residuals_px, cam)
     rms = math.sqrt(float(np.sum(res**2)) / len(res))
-    return TargetPose(T, rms, res, det.point_ids, float(np.median(radii)), est)
+    return TargetPose(T, rms, res, det.point_ids, float(np.median(radii)), est, pts, ideal)
 
 
 _PHI = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
@@ -185,8 +209,6 @@ def _distorted_circle_centroids(T: np.ndarray, cam: CameraModel, pts: PointSet) 
     distortion; the difference of the two polygon centroids, added to the exact ideal centre,
     cancels the polygon's own discretisation error to first order.
     """
-    from vision.pose import ellipse_centres
-
     P = pts.centres[:, None, :] + pts.radii[:, None, None] * _RING[None]  # (n, 64, 2) in T
     X = (T[:3, :3] @ np.concatenate([P.reshape(-1, 2), np.zeros((P.shape[0] * 64, 1))], axis=1).T).T + T[:3, 3]
     dist = cam.project(X).reshape(-1, 64, 2)
