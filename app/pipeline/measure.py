@@ -2,14 +2,26 @@
 
 Per view: ``image``, ``T_C_T`` (metres) and ``reprojection_rms_px``. With a calibration (X =
 T_E_C, and its K/dist and marker scale when it has them): per view ``T_B_T = T_B_E · X · T_C_T``
-(paper eq. 6) and, per datum (the view's ``datum``, default 0), the fused ``T_B_T``. For our marker
-the fusion is the pose that explains every view's circle centres at once (`vision.pose.fuse_views`,
-least squares on all reprojection residuals, as the app's `app.workflow.fuse_datum`), with its
-1-σ from the covariance; for the OpenCV boards and pose-only views it is the mean rotation (scipy
-``Rotation.mean``) and mean position. Either way the views' scatter about it is given, and
-``fusion`` says which. Views marked ``role: calibration`` are measured but not fused when the set
-has datum views too. The target's points in T are written beside, so `trimule compensate` can fit
-M on them (paper §4.3).
+(paper eq. 6) and, per datum (the view's ``datum``, default 0), the fused ``T_B_T``:
+
+* Views measured from images, every target kind (``fusion: "reprojection"``): the one pose that
+  explains all the datum's views at once (`vision.pose.fuse_views`, least squares on all
+  reprojection residuals in ideal pixels, as the app's `app.workflow.fuse_datum`), each view with
+  its own detected points (their object points in T, the ids it saw: a ChArUco view may see a
+  subset). The model is what the detector measured: for circles (our marker, ``acircles``,
+  ``circles``) the centre of the imaged ellipse (eccentricity, with the radius the view's pose
+  used: the layout's, the spec's or the one estimated from the image), for corners
+  (``chessboard``, ``charuco``) the pinhole projection. ``sigma_mm`` / ``sigma_deg``: 1-σ from
+  its covariance (axes of B). On a rendered ChArUco board with an exact robot, 6 views: 0.017 mm
+  mean datum error over 12 view sets against 0.029 mm for the pose mean
+  (``tests/test_measure_board_fusion.py``).
+* Pose-only views (a ``T_C_T`` from another system, no image or no camera) — or a datum mixing
+  them with image views (``fusion: "pose-mean"``): the mean rotation (scipy ``Rotation.mean``)
+  and mean position of the per-view poses.
+
+Either way the views' scatter about the fused pose is given. Views marked ``role: calibration``
+are measured but not fused when the set has datum views too. The target's points in T are
+written beside, so `trimule compensate` can fit M on them (paper §4.3).
 """
 
 from __future__ import annotations
