@@ -1,13 +1,14 @@
-"""`trimule measure --dataset` on a ChArUco board rendered in the station: the datum's views are
-fused by reprojection of every view's own corners (`vision.pose.fuse_views`), which lands closer
-to the simulator's truth than the mean of the per-view poses.
+"""`trimule measure --dataset` on boards rendered in the station (ChArUco, an asymmetric circle grid):
+the datum's views are fused by reprojection of every view's own points (`vision.pose.fuse_views`:
+corners as pinhole points, circles as ellipse centres), which lands closer to the simulator's
+truth than the mean of the per-view poses.
 
 The dataset (`trimule-dataset/1`) is written like a real recording: each view is the station's
 render of the board (`app.station.boards.BoardViewer`) from a camera held at ``T_B_E @ X``, with
 the robot pose in the file and the truth (the board's pose in B) kept apart, for scoring only.
 The robot is exact here (``T_B_E`` is where the camera was), so what is compared is the vision.
 
-``python tests/test_measure_board_fusion.py [N]`` prints the comparison over N view sets.
+``python tests/test_measure_board_fusion.py [charuco|acircles] [N]`` prints the comparison over N view sets.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 import math
 import sys
 from contextlib import redirect_stdout
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -34,21 +36,40 @@ from vision.camera import CameraModel
 from vision.synth import look_at_pose
 from vision.targets import TargetSpec
 
-TARGET = {"kind": "charuco", "cols": 7, "rows": 5, "square": 32, "marker": 24, "dictionary": "DICT_5X5_100"}
-SPEC = TargetSpec.from_json(TARGET, 1e-3)
+
+@dataclass(frozen=True)
+class Board:
+    """A board as printed (``printed``, units mm) and as the dataset names it (``target``: a
+    circle grid may leave its radius out, then each view estimates it); ``middle``: (x, y) m in T."""
+
+    target: dict
+    printed: dict
+    middle: tuple[float, float]
+
+    @property
+    def placement(self) -> BoardPlacement:
+        return BoardPlacement(TargetSpec.from_json(self.printed, 1e-3), T_W_T, 0.125e-3, CAM)
+
+
+_CHARUCO = {"kind": "charuco", "cols": 7, "rows": 5, "square": 32, "marker": 24, "dictionary": "DICT_5X5_100"}
+_ACIRCLES = {"kind": "acircles", "cols": 4, "rows": 5, "spacing": 16.0}
+BOARDS = {
+    "charuco": Board(_CHARUCO, _CHARUCO, (3.5 * 0.032, 2.5 * 0.032)),
+    "acircles": Board(_ACIRCLES, {**_ACIRCLES, "radius": 4.0}, (3.5 * 0.016, 2 * 0.016)),
+}
 CAM = CameraModel.from_fovy(60.0, 640, 480)
 # Face up on the floor beside the track (z_T into the board is -z_W), as in test_station_charuco.
 T_W_T = np.array([[1.0, 0, 0, 1.0], [0, -1.0, 0, -1.6], [0, 0, -1.0, 1e-4], [0, 0, 0, 1.0]])
-MIDDLE = np.eye(4)
-MIDDLE[:3, 3] = (3.5 * 0.032, 2.5 * 0.032, 0.0)
 T_W_B = T_W_B_nominal(0)
 X = T_E_C_MOUNT
 T_B_T_TRUE = np.linalg.inv(T_W_B) @ T_W_T
 
 
-def _camera_poses(n: int, seed: int) -> list[np.ndarray]:
+def _camera_poses(board: Board, n: int, seed: int) -> list[np.ndarray]:
     """n camera poses T_W_C 0.30–0.42 m from the board's middle, 15–45° off its normal."""
     rng = np.random.default_rng(seed)
+    middle = np.eye(4)
+    middle[:2, 3] = board.middle
     out = []
     for _ in range(n):
         T_C_M = look_at_pose(
@@ -59,15 +80,17 @@ def _camera_poses(n: int, seed: int) -> list[np.ndarray]:
             (rng.uniform(-120, 120), rng.uniform(-80, 80)),
             CAM,
         )
-        out.append(T_W_T @ MIDDLE @ np.linalg.inv(T_C_M))
+        out.append(T_W_T @ middle @ np.linalg.inv(T_C_M))
     return out
 
 
-def write_board_dataset(viewer: BoardViewer, out: Path, seed: int, n_datum: int = 6, n_other: int = 2) -> Path:
+def write_board_dataset(
+    board: Board, viewer: BoardViewer, out: Path, seed: int, n_datum: int = 6, n_other: int = 2
+) -> Path:
     """A dataset folder of ``n_datum`` views of datum 0 and ``n_other`` calibration-role views
     (measured, not fused), robot poses as 4x4 matrices in mm; returns the folder."""
     views, images = [], {}
-    for k, T_W_C in enumerate(_camera_poses(n_datum + n_other, seed)):
+    for k, T_W_C in enumerate(_camera_poses(board, n_datum + n_other, seed)):
         name = f"board_{k:02d}.png"
         rgb = viewer.render(T_W_C)
         images[name] = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
@@ -78,7 +101,7 @@ def write_board_dataset(viewer: BoardViewer, out: Path, seed: int, n_datum: int 
         "format": "trimule-dataset/1",
         "units": "mm",
         "camera": {"K": CAM.K.tolist(), "dist": [0.0] * 5, "width": CAM.width, "height": CAM.height},
-        "target": TARGET,
+        "target": board.target,
         "views": views,
     }
     return write_dataset(out, doc, images, overwrite=True)
@@ -103,29 +126,40 @@ def datum_errors(doc: dict) -> dict[str, tuple[float, float]]:
     return {d["fusion"]: err(np.array(d["T_B_T"])), "pose-mean": err(_pose_mean(per_view))}
 
 
-@pytest.fixture(scope="module")
-def measured(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    tmp = tmp_path_factory.mktemp("board")
-    with BoardViewer(BoardPlacement(SPEC, T_W_T, 0.125e-3, CAM)) as viewer:
-        ds = write_board_dataset(viewer, tmp / "ds", seed=0)
-    cal = write_exact_calibration(tmp / "cal.json")
+def measure_board(board: Board, tmp: Path, seed: int, viewer: BoardViewer | None = None) -> dict:
+    """Render, write and `trimule measure` one view set; the measurement document."""
+    if viewer is None:
+        with BoardViewer(board.placement) as v:
+            ds = write_board_dataset(board, v, tmp / "ds", seed)
+    else:
+        ds = write_board_dataset(board, viewer, tmp / "ds", seed)
     with redirect_stdout(io.StringIO()):
-        run_measure_dataset(str(ds), str(tmp / "m.json"), str(cal))
+        run_measure_dataset(str(ds), str(tmp / "m.json"), str(write_exact_calibration(tmp / "cal.json")))
     return json.loads((tmp / "m.json").read_text())
 
 
-def test_board_datum_is_fused_by_reprojection_of_each_views_corners(measured: dict) -> None:
+# Measured (seed 0), fused by reprojection vs the pose mean, mm / deg:
+#   charuco   0.0062 / 0.0047 vs 0.0491 / 0.0202 (12 view sets: mean 0.017 vs 0.029 mm, closer in
+#             position in 9 of 12; seed 0 is the most favourable of them)
+#   acircles  0.0022 / 0.0010 vs 0.0046 / 0.0013, radius estimated per view (12 sets: mean 0.0014
+#             vs 0.0062 mm, closer in position in 12 of 12; with radius 0 in the fusion, i.e. no
+#             eccentricity model, 0.033 mm over 6 sets: worse than the pose mean)
+LIMITS = {"charuco": (0.02, 0.015), "acircles": (0.007, 0.003)}
+
+
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_board_datum_is_fused_by_reprojection_of_each_views_points(name: str, tmp_path: Path) -> None:
+    measured = measure_board(BOARDS[name], tmp_path, seed=0)
     assert measured["views_refused"] == [] and len(measured["views"]) == 8
     (d,) = measured["datums"]
     assert d["fusion"] == "reprojection" and d["views"] == 6  # the calibration-role views stay out
     assert len(d["sigma_mm"]) == 3 and len(d["sigma_deg"]) == 3
     e = datum_errors(measured)
     mm, deg = e["reprojection"]
-    # Measured (seed 0): 0.0062 mm / 0.0047° fused by reprojection, 0.0491 mm / 0.0202° as the
-    # pose mean (over 12 view sets: mean 0.017 vs 0.029 mm, better in position in 9 of 12).
-    assert mm < 0.02 and deg < 0.015
+    assert mm < LIMITS[name][0] and deg < LIMITS[name][1], (mm, deg)
     assert mm < e["pose-mean"][0]
-    # Its 1-σ (from the residual rms, 0.04 px) is of the size of that error: 0.018 mm here.
+    # Its 1-σ (from the residual rms: 0.04 px for corners, 0.006 px for circles) is of the size of
+    # that error.
     assert mm < 3 * float(np.linalg.norm(d["sigma_mm"]))
 
 
@@ -134,7 +168,7 @@ def test_pose_only_views_stay_a_pose_mean(tmp_path: Path) -> None:
     from app.pipeline.measure import measure_dataset
 
     views = []
-    for k, T_W_C in enumerate(_camera_poses(3, seed=1)):
+    for k, T_W_C in enumerate(_camera_poses(BOARDS["charuco"], 3, seed=1)):
         T_C_T = np.linalg.inv(T_W_C) @ T_W_T
         T_C_T[:3, 3] += 1e-4 * (k - 1)  # another system's small disagreements, ±0.1 mm
         T_B_E = np.linalg.inv(T_W_B) @ T_W_C @ np.linalg.inv(X)
@@ -142,7 +176,7 @@ def test_pose_only_views_stay_a_pose_mean(tmp_path: Path) -> None:
         T_mm[:3, 3] *= 1e3
         views.append({"robot_pose": format_robot_pose(T_B_E, "matrix", 1e-3), "T_C_T": T_mm.tolist(), "datum": 0})
     ds = write_dataset(
-        tmp_path / "ds", {"format": "trimule-dataset/1", "units": "mm", "target": TARGET, "views": views}, {}
+        tmp_path / "ds", {"format": "trimule-dataset/1", "units": "mm", "target": _CHARUCO, "views": views}, {}
     )
     doc = measure_dataset(read_dataset(ds), {"X": X, "path": "exact"})
     (d,) = doc["datums"]
@@ -155,21 +189,18 @@ def test_pose_only_views_stay_a_pose_mean(tmp_path: Path) -> None:
 if __name__ == "__main__":  # the comparison over several view sets, as printed in the report
     import tempfile
 
-    sets = int(sys.argv[1]) if len(sys.argv) > 1 else 12
+    name = sys.argv[1] if len(sys.argv) > 1 else "charuco"
+    sets = int(sys.argv[2]) if len(sys.argv) > 2 else 12
     rows = []
-    with tempfile.TemporaryDirectory() as tmp, BoardViewer(BoardPlacement(SPEC, T_W_T, 0.125e-3, CAM)) as viewer:
-        cal = write_exact_calibration(Path(tmp) / "cal.json")
+    with tempfile.TemporaryDirectory() as tmp, BoardViewer(BOARDS[name].placement) as viewer:
         for seed in range(sets):
-            ds = write_board_dataset(viewer, Path(tmp) / "ds", seed)
-            with redirect_stdout(io.StringIO()):
-                run_measure_dataset(str(ds), str(Path(tmp) / "m.json"), str(cal))
-            e = datum_errors(json.loads((Path(tmp) / "m.json").read_text()))
+            e = datum_errors(measure_board(BOARDS[name], Path(tmp), seed, viewer))
             rows.append([*e["pose-mean"], *e["reprojection"]])
             pm_mm, pm_deg, rp_mm, rp_deg = rows[-1]
             print(f"seed {seed:2d}: pose-mean {pm_mm:.4f} mm {pm_deg:.4f}°, reprojection {rp_mm:.4f} mm {rp_deg:.4f}°")
     r = np.array(rows)
     print(
-        f"mean over {sets} sets of 6 views: pose-mean {r[:, 0].mean():.4f} mm {r[:, 1].mean():.4f}°, "
+        f"{name}, mean over {sets} sets of 6 views: pose-mean {r[:, 0].mean():.4f} mm {r[:, 1].mean():.4f}°, "
         f"reprojection {r[:, 2].mean():.4f} mm {r[:, 3].mean():.4f}°; reprojection closer in position "
         f"{int((r[:, 2] < r[:, 0]).sum())}/{sets}, in rotation {int((r[:, 3] < r[:, 1]).sum())}/{sets}"
     )

@@ -12,8 +12,8 @@ T_E_C, and its K/dist and marker scale when it has them): per view ``T_B_T = T_B
   ``circles``) the centre of the imaged ellipse (eccentricity, with the radius the view's pose
   used: the layout's, the spec's or the one estimated from the image), for corners
   (``chessboard``, ``charuco``) the pinhole projection. ``sigma_mm`` / ``sigma_deg``: 1-σ from
-  its covariance (axes of B). On a rendered ChArUco board with an exact robot, 6 views: 0.017 mm
-  mean datum error over 12 view sets against 0.029 mm for the pose mean
+  its covariance (axes of B). Rendered boards, exact robot, 6 views, mean datum error over 12 view
+  sets against the pose mean's: ChArUco 0.017 vs 0.029 mm, circle grid 0.0014 vs 0.0062 mm
   (``tests/test_measure_board_fusion.py``).
 * Pose-only views (a ``T_C_T`` from another system, no image or no camera) — or a datum mixing
   them with image views (``fusion: "pose-mean"``): the mean rotation (scipy ``Rotation.mean``)
