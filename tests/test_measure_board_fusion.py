@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_station_charuco import CAM, T_W_T, view_poses  # the same board scene and view poses
 
 from app.dataset.folder import write_dataset
 from app.dataset.poses import format_robot_pose
@@ -32,8 +33,6 @@ from app.pipeline.measure import _pose_mean, run_measure_dataset
 from app.station.boards import BoardPlacement, BoardViewer
 from robot.camera_mount import T_E_C_MOUNT
 from robot.track import T_W_B_nominal
-from vision.camera import CameraModel
-from vision.synth import look_at_pose
 from vision.targets import TargetSpec
 
 
@@ -57,31 +56,16 @@ BOARDS = {
     "charuco": Board(_CHARUCO, _CHARUCO, (3.5 * 0.032, 2.5 * 0.032)),
     "acircles": Board(_ACIRCLES, {**_ACIRCLES, "radius": 4.0}, (3.5 * 0.016, 2 * 0.016)),
 }
-CAM = CameraModel.from_fovy(60.0, 640, 480)
-# Face up on the floor beside the track (z_T into the board is -z_W), as in test_station_charuco.
-T_W_T = np.array([[1.0, 0, 0, 1.0], [0, -1.0, 0, -1.6], [0, 0, -1.0, 1e-4], [0, 0, 0, 1.0]])
 T_W_B = T_W_B_nominal(0)
 X = T_E_C_MOUNT
 T_B_T_TRUE = np.linalg.inv(T_W_B) @ T_W_T
 
 
 def _camera_poses(board: Board, n: int, seed: int) -> list[np.ndarray]:
-    """n camera poses T_W_C 0.30–0.42 m from the board's middle, 15–45° off its normal."""
-    rng = np.random.default_rng(seed)
+    """n camera poses T_W_C about the board's middle (`test_station_charuco.view_poses`)."""
     middle = np.eye(4)
     middle[:2, 3] = board.middle
-    out = []
-    for _ in range(n):
-        T_C_M = look_at_pose(
-            0.30 + 0.12 * rng.random(),
-            np.radians(rng.uniform(15, 45)),
-            rng.uniform(0, 2 * np.pi),
-            rng.uniform(-0.5, 0.5),
-            (rng.uniform(-120, 120), rng.uniform(-80, 80)),
-            CAM,
-        )
-        out.append(T_W_T @ middle @ np.linalg.inv(T_C_M))
-    return out
+    return [T_W_T @ middle @ np.linalg.inv(T_C_M) for T_C_M in view_poses(n, seed)]
 
 
 def write_board_dataset(

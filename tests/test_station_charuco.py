@@ -32,11 +32,11 @@ def viewer() -> BoardViewer:
         yield v
 
 
-def _views(viewer: BoardViewer, n: int, seed: int = 0):
-    """n renders from random poses 0.30–0.42 m, 15–45° off the board normal; with the true T_C_T."""
+def view_poses(n: int, seed: int = 0) -> list[np.ndarray]:
+    """T_C_M of n random views: 0.30–0.42 m from a board's middle M, 15–45° off its normal."""
     rng = np.random.default_rng(seed)
-    for _ in range(n):
-        T_C_M = look_at_pose(
+    return [
+        look_at_pose(
             0.30 + 0.12 * rng.random(),
             np.radians(rng.uniform(15, 45)),
             rng.uniform(0, 2 * np.pi),
@@ -44,6 +44,13 @@ def _views(viewer: BoardViewer, n: int, seed: int = 0):
             (rng.uniform(-120, 120), rng.uniform(-80, 80)),
             CAM,
         )
+        for _ in range(n)
+    ]
+
+
+def _views(viewer: BoardViewer, n: int, seed: int = 0):
+    """n renders from `view_poses`; with the true T_C_T."""
+    for T_C_M in view_poses(n, seed):
         yield viewer.render(T_W_T @ MIDDLE @ np.linalg.inv(T_C_M)), T_C_M @ np.linalg.inv(MIDDLE)
 
 

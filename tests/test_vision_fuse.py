@@ -48,6 +48,17 @@ def _scene(rng: np.random.Generator, radius: float, views: int):
     return T_B_T, T_B_C, sets, images
 
 
+def _three_views(rng: np.random.Generator, pts: PointSet) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """Truth T_B_T, three T_B_C 0.3 m away and 30° off the normal, and the exact images of ``pts``."""
+    T_B_T = _random_pose(rng)
+    T_B_C, images = [], []
+    for k in range(3):
+        T_C_T = look_at_pose(0.3, np.radians(30), 2.0 * k, 0.0, (0, 0), CAM) @ np.linalg.inv(MIDDLE)
+        T_B_C.append(T_B_T @ np.linalg.inv(T_C_T))
+        images.append(ellipse_centres(T_C_T, CAM.K, pts))
+    return T_B_T, T_B_C, images
+
+
 def _errors(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     rot = Rotation.from_matrix(T[:3, :3].T @ T_true[:3, :3]).magnitude()
     return float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])), float(rot)
@@ -110,13 +121,9 @@ def test_fuse_refuses_mismatched_points_and_boards_off_the_plane() -> None:
 def test_fuse_of_one_set_for_every_view_matches_per_view_sets() -> None:
     # Our marker's call (one layout for all views) and a board's (one set per view) are one fit.
     rng = np.random.default_rng(8)
-    T_B_T = _random_pose(rng)
     full = PointSet(GRID, 0.003)
-    T_B_C, images = [], []
-    for k in range(3):
-        T_C_T = look_at_pose(0.3, np.radians(30), 2.0 * k, 0.0, (0, 0), CAM) @ np.linalg.inv(MIDDLE)
-        T_B_C.append(T_B_T @ np.linalg.inv(T_C_T))
-        images.append(ellipse_centres(T_C_T, CAM.K, full) + rng.normal(0, 0.05, (len(GRID), 2)))
+    _, T_B_C, exact = _three_views(rng, full)
+    images = [p + rng.normal(0, 0.05, p.shape) for p in exact]
     one = fuse_views(T_B_C, images, CAM, full)
     each = fuse_views(T_B_C, images, CAM, [PointSet(GRID, 0.003) for _ in range(3)])
     assert np.allclose(one.T_B_T, each.T_B_T, atol=1e-12) and np.allclose(one.covariance, each.covariance)
@@ -126,13 +133,8 @@ def test_fuse_covariance_matches_the_scatter_of_noisy_fits() -> None:
     # 0.05 px noise on 3 views: the error (δθ, δt) of the fit, weighed by its own covariance, is
     # χ² with 6 degrees of freedom: mean 6 (± 0.35 over 100 trials; measured 5.83).
     rng = np.random.default_rng(9)
-    T_B_T = _random_pose(rng)
     full = PointSet(GRID, 0.003)
-    T_B_C, exact = [], []
-    for k in range(3):
-        T_C_T = look_at_pose(0.3, np.radians(30), 2.0 * k, 0.0, (0, 0), CAM) @ np.linalg.inv(MIDDLE)
-        T_B_C.append(T_B_T @ np.linalg.inv(T_C_T))
-        exact.append(ellipse_centres(T_C_T, CAM.K, full))
+    T_B_T, T_B_C, exact = _three_views(rng, full)
     chi2 = []
     for _ in range(100):
         f = fuse_views(T_B_C, [p + rng.normal(0, 0.05, p.shape) for p in exact], CAM, full, T_B_T_init=T_B_T)
