@@ -8,7 +8,8 @@ render of the board (`app.station.boards.BoardViewer`) from a camera held at ``T
 the robot pose in the file and the truth (the board's pose in B) kept apart, for scoring only.
 The robot is exact here (``T_B_E`` is where the camera was), so what is compared is the vision.
 
-``python tests/test_measure_board_fusion.py [charuco|acircles] [N]`` prints the comparison over N view sets.
+``python tests/test_measure_board_fusion.py [charuco|acircles] [N] [COVERED]`` prints the comparison
+over N view sets (the first COVERED views of each part-covered).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from app.pipeline.measure import _pose_mean, run_measure_dataset
 from app.station.boards import BoardPlacement, BoardViewer
 from robot.camera_mount import T_E_C_MOUNT
 from robot.track import T_W_B_nominal
-from vision.targets import TargetSpec
+from vision.targets import TargetSpec, detect_target
 
 
 @dataclass(frozen=True)
@@ -69,14 +70,18 @@ def _camera_poses(board: Board, n: int, seed: int) -> list[np.ndarray]:
 
 
 def write_board_dataset(
-    board: Board, viewer: BoardViewer, out: Path, seed: int, n_datum: int = 6, n_other: int = 2
+    board: Board, viewer: BoardViewer, out: Path, seed: int, n_datum: int = 6, n_other: int = 2, cover: int = 0
 ) -> Path:
     """A dataset folder of ``n_datum`` views of datum 0 and ``n_other`` calibration-role views
-    (measured, not fused), robot poses as 4x4 matrices in mm; returns the folder."""
+    (measured, not fused), robot poses as 4x4 matrices in mm; returns the folder. In the first
+    ``cover`` views a grey sheet hides the left 40 % of the image (a ChArUco view then sees a
+    subset of the corners)."""
     views, images = [], {}
     for k, T_W_C in enumerate(_camera_poses(board, n_datum + n_other, seed)):
         name = f"board_{k:02d}.png"
         rgb = viewer.render(T_W_C)
+        if k < cover:
+            rgb[:, : int(0.4 * CAM.width)] = 128
         images[name] = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
         T_B_E = np.linalg.inv(T_W_B) @ T_W_C @ np.linalg.inv(X)
         role = {"datum": 0, "role": "datum"} if k < n_datum else {"role": "calibration"}
@@ -110,37 +115,53 @@ def datum_errors(doc: dict) -> dict[str, tuple[float, float]]:
     return {d["fusion"]: err(np.array(d["T_B_T"])), "pose-mean": err(_pose_mean(per_view))}
 
 
-def measure_board(board: Board, tmp: Path, seed: int, viewer: BoardViewer | None = None) -> dict:
+def measure_board(board: Board, tmp: Path, seed: int, viewer: BoardViewer | None = None, cover: int = 0) -> dict:
     """Render, write and `trimule measure` one view set; the measurement document."""
     if viewer is None:
         with BoardViewer(board.placement) as v:
-            ds = write_board_dataset(board, v, tmp / "ds", seed)
+            ds = write_board_dataset(board, v, tmp / "ds", seed, cover=cover)
     else:
-        ds = write_board_dataset(board, viewer, tmp / "ds", seed)
+        ds = write_board_dataset(board, viewer, tmp / "ds", seed, cover=cover)
     with redirect_stdout(io.StringIO()):
         run_measure_dataset(str(ds), str(tmp / "m.json"), str(write_exact_calibration(tmp / "cal.json")))
     return json.loads((tmp / "m.json").read_text())
 
 
-# Measured (seed 0), fused by reprojection vs the pose mean, mm / deg:
-#   charuco   0.0062 / 0.0047 vs 0.0491 / 0.0202 (12 view sets: mean 0.017 vs 0.029 mm, closer in
-#             position in 9 of 12; seed 0 is the most favourable of them)
-#   acircles  0.0022 / 0.0010 vs 0.0046 / 0.0013, radius estimated per view (12 sets: mean 0.0014
-#             vs 0.0062 mm, closer in position in 12 of 12; with radius 0 in the fusion, i.e. no
-#             eccentricity model, 0.033 mm over 6 sets: worse than the pose mean)
-LIMITS = {"charuco": (0.02, 0.015), "acircles": (0.007, 0.003)}
+# (board, seed, views part-covered): limits on the fused datum's error, mm and deg, ~3x measured.
+# Measured, fused by reprojection vs the pose mean, mm / deg:
+#   charuco, seed 0       0.0062 / 0.0047 vs 0.0491 / 0.0202 (12 view sets: mean 0.017 vs 0.029 mm,
+#                         closer in position in 9 of 12; seed 0 is the most favourable of them)
+#   acircles, seed 0      0.0022 / 0.0010 vs 0.0046 / 0.0013, radius estimated per view (12 sets:
+#                         mean 0.0014 vs 0.0062 mm, closer in 12 of 12; with radius 0 in the
+#                         fusion, i.e. no eccentricity model, 0.033 mm over 6 sets)
+#   charuco, seed 3, 3    0.0218 / 0.0140 vs 0.3969 / 0.1218: the covered views see 6, 13 and 9 of
+#                         the 24 corners (12 sets: mean 0.018 vs 0.086 mm, closer in 10 of 12)
+CASES = {("charuco", 0, 0): (0.02, 0.015), ("acircles", 0, 0): (0.007, 0.003), ("charuco", 3, 3): (0.065, 0.042)}
 
 
-@pytest.mark.parametrize("name", sorted(BOARDS))
-def test_board_datum_is_fused_by_reprojection_of_each_views_points(name: str, tmp_path: Path) -> None:
-    measured = measure_board(BOARDS[name], tmp_path, seed=0)
+@pytest.mark.parametrize(("name", "seed", "cover"), sorted(CASES))
+def test_board_datum_is_fused_by_reprojection_of_each_views_points(
+    name: str, seed: int, cover: int, tmp_path: Path
+) -> None:
+    measured = measure_board(BOARDS[name], tmp_path, seed, cover=cover)
     assert measured["views_refused"] == [] and len(measured["views"]) == 8
+    if cover:  # each covered view measured its own subset of the corners
+        seen = [
+            len(
+                detect_target(
+                    cv2.imread(str(tmp_path / "ds" / f"board_{k:02d}.png"), cv2.IMREAD_GRAYSCALE),
+                    BOARDS[name].placement.spec,
+                )
+            )
+            for k in range(cover)
+        ]
+        assert max(seen) < 24 and len(set(seen)) == cover, seen
     (d,) = measured["datums"]
     assert d["fusion"] == "reprojection" and d["views"] == 6  # the calibration-role views stay out
     assert len(d["sigma_mm"]) == 3 and len(d["sigma_deg"]) == 3
     e = datum_errors(measured)
     mm, deg = e["reprojection"]
-    assert mm < LIMITS[name][0] and deg < LIMITS[name][1], (mm, deg)
+    assert mm < CASES[name, seed, cover][0] and deg < CASES[name, seed, cover][1], (mm, deg)
     assert mm < e["pose-mean"][0]
     # Its 1-σ (from the residual rms: 0.04 px for corners, 0.006 px for circles) is of the size of
     # that error.
@@ -175,16 +196,18 @@ if __name__ == "__main__":  # the comparison over several view sets, as printed 
 
     name = sys.argv[1] if len(sys.argv) > 1 else "charuco"
     sets = int(sys.argv[2]) if len(sys.argv) > 2 else 12
+    cover = int(sys.argv[3]) if len(sys.argv) > 3 else 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp, BoardViewer(BOARDS[name].placement) as viewer:
         for seed in range(sets):
-            e = datum_errors(measure_board(BOARDS[name], Path(tmp), seed, viewer))
+            e = datum_errors(measure_board(BOARDS[name], Path(tmp), seed, viewer, cover))
             rows.append([*e["pose-mean"], *e["reprojection"]])
             pm_mm, pm_deg, rp_mm, rp_deg = rows[-1]
             print(f"seed {seed:2d}: pose-mean {pm_mm:.4f} mm {pm_deg:.4f}°, reprojection {rp_mm:.4f} mm {rp_deg:.4f}°")
     r = np.array(rows)
     print(
-        f"{name}, mean over {sets} sets of 6 views: pose-mean {r[:, 0].mean():.4f} mm {r[:, 1].mean():.4f}°, "
+        f"{name} ({cover} views part-covered), mean over {sets} sets of 6 views: "
+        f"pose-mean {r[:, 0].mean():.4f} mm {r[:, 1].mean():.4f}°, "
         f"reprojection {r[:, 2].mean():.4f} mm {r[:, 3].mean():.4f}°; reprojection closer in position "
         f"{int((r[:, 2] < r[:, 0]).sum())}/{sets}, in rotation {int((r[:, 3] < r[:, 1]).sum())}/{sets}"
     )
