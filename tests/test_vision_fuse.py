@@ -1,6 +1,7 @@
 """`vision.pose.fuse_views` on any planar target: exact synthetic projections from known poses
 (several views, each seeing its own subset of the points) give back T_B_T to 1e-9, for circles
-(ellipse-centre model) and corners (radius 0, which is the plain pinhole)."""
+(ellipse-centre model) and corners (radius 0, which is the plain pinhole); its covariance is
+the scatter's; distorted circle grids are fused from `vision.targets`' bending-corrected points."""
 
 from __future__ import annotations
 
@@ -141,3 +142,35 @@ def test_fuse_covariance_matches_the_scatter_of_noisy_fits() -> None:
         e = np.r_[Rotation.from_matrix(f.T_B_T[:3, :3] @ T_B_T[:3, :3].T).as_rotvec(), f.T_B_T[:3, 3] - T_B_T[:3, 3]]
         chi2.append(e @ np.linalg.solve(f.covariance, e))
     assert 4.8 < np.mean(chi2) < 7.2, np.mean(chi2)
+
+
+def test_fusing_distorted_circles_uses_the_bending_corrected_points() -> None:
+    # Strong barrel distortion, large circles (test_vision_targets.test_distortion_is_handled): the
+    # undistorted centroid of a circle's distorted image is not the ideal ellipse centre. The
+    # points `estimate_target_pose` hands on (`TargetPose.ideal_px`) have that bending removed,
+    # so their fusion lands where the views are; the merely undistorted centroids fuse off.
+    from vision.camera import CameraModel, SensorModel
+    from vision.synth import render_plane_view
+    from vision.targets import TargetSpec, board_image, detect_target, estimate_target_pose, object_points
+
+    cam = CameraModel.from_fovy(70.0, 960, 720)
+    dist = np.array([-0.3, 0.1, 0.0, 0.0, 0.0])
+    spec = TargetSpec.from_json({"kind": "acircles", "cols": 4, "rows": 11, "spacing": 20}, 1e-3)
+    pts = object_points(spec)
+    mid = pose_matrix(np.eye(3), np.r_[(pts[:, :2].max(axis=0) + pts[:, :2].min(axis=0)) / 2, 0.0])
+    img, A = board_image(spec, 1e-4)
+    T_B_C, corrected, undistorted, sets = [], [], [], []
+    for tilt, azimuth in ((20.0, 0.5), (25.0, 2.6), (20.0, 4.4)):
+        T_C_T = look_at_pose(0.3, np.radians(tilt), azimuth) @ np.linalg.inv(mid)
+        view = SensorModel(dist=tuple(dist)).apply(render_plane_view(img, A, T_C_T, cam, background=90), cam)
+        pose = estimate_target_pose(detect_target(view, spec), spec, cam.K, dist)
+        T_B_C.append(np.linalg.inv(T_C_T))  # B = T here: the truth is the identity
+        corrected.append(pose.ideal_px)
+        raw = detect_target(view, spec).image_points.reshape(-1, 1, 2)
+        undistorted.append(cv2.undistortPoints(raw, cam.K, dist, P=cam.K).reshape(-1, 2))
+        sets.append(pose.points)
+    good = fuse_views(T_B_C, corrected, cam, sets).T_B_T
+    bent = fuse_views(T_B_C, undistorted, cam, sets).T_B_T
+    e_good, e_bent = (float(np.linalg.norm(T[:3, 3])) * 1e3 for T in (good, bent))
+    # Measured: 0.0091 mm fused from the corrected points, 0.0437 mm from the undistorted centroids.
+    assert e_good < 0.03 and e_bent > 3 * e_good, (e_good, e_bent)
