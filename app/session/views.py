@@ -1,13 +1,15 @@
 """Add views: more views of the chosen datum, fused with its estimate into one pose.
 
-One view measures a datum to a few µm; a few more views from other directions average the
-detection noise and the view-dependent errors (lens, focal length, depth along the line of sight)
-that one view cannot separate. The robot program visits `extra_views` (`app.workflow.FUSION_TILTS`
-from the estimate's own view direction and 45° either side of it) around the ESTIMATED datum (the
-measurement, not the nominal model), through the teleop loop, captures and measures each, and
-`app.workflow.fuse_datum` finds the pose that explains every view's circle centres at once. A
-refused or unreachable view is skipped and counted; the robot goes back to where it started. Only
-the simulated robot can be driven so; a live camera's views come from the operator.
+A few more views from other directions average the detection noise and the view-dependent errors
+(lens, focal length, depth along the line of sight) that one view cannot separate: on S2, case b,
+the worst hole after compensation went from 0.0075 mm (one view per datum) to 0.0009 mm.
+
+The robot program visits `extra_views` (`app.workflow.FUSION_TILTS` from the estimate's own view
+direction and 45° either side of it) around the ESTIMATED datum (the measurement, not the nominal
+model), through the teleop loop, captures and measures each, and `app.workflow.fuse_datum` finds
+the pose that explains every view's circle centres at once. A refused or unreachable view is
+skipped and counted; the robot goes back to where it started. Only the simulated robot can be
+driven so; a live camera's views come from the operator.
 """
 
 from __future__ import annotations
@@ -97,6 +99,10 @@ class ExtraViews(Preconditions):
         if not self._move_to(start):
             for T_B_E in reversed(reached_poses):
                 self._move_to(T_B_E)
+        if not added:
+            self._record("views", "none", f"datum {datum}: {skipped}")
+            why = "; ".join(skipped)
+            return f"Add views: no view of {self._datum_label(datum)} could be added ({why}); estimate unchanged."
         fused = fuse_datum(views, X, self.camera, intrinsics)
         with self._lock:
             self._view_sets[datum] = views
@@ -110,7 +116,7 @@ class ExtraViews(Preconditions):
         return (
             f"{self._datum_label(datum)} fused over {len(views)} views ({added} added"
             + (f", {len(skipped)} skipped: {'; '.join(skipped)}" if skipped else "")
-            + f"); it moved {moved:.4f} mm, {sigma}. Compensate next."
+            + f"); the estimate moved {moved:.4f} mm, {sigma}. Compensate next."
         )
 
 
