@@ -207,10 +207,6 @@ def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibrati
         wait_text(page, r"^Captured: 20/20 circles")
         page.get_by_role("button", name="Estimate pose").click()
         wait_text(page, r"Datum T in B")
-        page.get_by_role("button", name="Add views").click()  # the robot program, through the teleop loop
-        fused = page.locator("p").filter(has_text=re.compile(r"datum 0 \(primary\) fused over \d views")).first
-        fused.wait_for(timeout=120_000)  # six robot moves at the teleop speed caps
-        assert app.session.teleop.state().target is None and app.session._estimates[0].views >= 4
         page.get_by_role("button", name="Compensate").click()
         wait_text(page, r"^M computed: M from 1 datum \(0 primary\), 20 points")
         check_preview_is_visible(page, app, camera)
@@ -383,6 +379,9 @@ def test_failing_steps_show_the_message_and_the_next_step_works(playwright_insta
             shutil.copy(cal_path, later_cal)
             page.get_by_role("button", name="Load calibration").click()
             wait_text(page, r"^Calibration loaded from")
+            # No estimate yet: Add views says what it needs (its robot program: tests/test_session_workflow.py).
+            page.get_by_role("button", name="Add views").click()
+            wait_text(page, r"Add views needs the chosen datum's estimate: click Estimate pose first")
             # E-stop latched: jogging is refused until reset; then it moves.
             tab(page, "Move")
             page.get_by_role("button", name="E-STOP", exact=True).click()
