@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.station import SimStation
+from app.station import Scenario, SimStation
 from app.station.planning import plan_look_at
 from app.workflow import Intrinsics, T_B_T_nominal, measure_datum
 from robot.errors import UnreachableError
@@ -286,22 +286,35 @@ def collect_and_solve(
 
 
 def calibrate_in_station(
-    *, seed: int = 0, poses: int = 16, station_index: int = 0, self_calibrate: bool = True
+    *,
+    seed: int = 0,
+    poses: int = 16,
+    station_index: int = 0,
+    self_calibrate: bool = True,
+    scenario: Scenario | None = None,
 ) -> CalibrationRun:
-    """The automatic routine: a fresh station (seeded deviation), ``poses`` planned views, solve."""
-    with SimStation(station_index, seed=seed) as station:
+    """The automatic routine: a fresh station (seeded deviation), ``poses`` planned views, solve.
+
+    ``scenario``: the cell being calibrated; its camera (``[camera]``: noise, blur, distortion)
+    and truth-side error sources (``[errors]``) are the station's, so that the calibration is of
+    the camera that then measures. None: the ideal camera and cell.
+    """
+    sensor = scenario.camera.sensor(seed) if scenario is not None else None
+    errors = scenario.cell_errors() if scenario is not None else None
+    with SimStation(station_index, seed=seed, sensor=sensor, errors=errors) as station:
         views = plan_views(poses, seed, self_calibrate=self_calibrate)
         return collect_and_solve(station, views, T_E_C_DESIGN, self_calibrate=self_calibrate)
 
 
-def run_calibration(out: str, seed: int = 0, poses: int = 16) -> CalibrationRun:
-    """`trimule calibrate --out FILE`: calibrate, print the report, write the file atomically."""
+def run_calibration(out: str, seed: int = 0, poses: int = 16, scenario: Scenario | None = None) -> CalibrationRun:
+    """`trimule calibrate --out FILE [--scenario FILE]`: calibrate (the scenario's camera and error
+    sources, `calibrate_in_station`), print the report, write the file atomically."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the calibration file's path")
     if not target.parent.resolve().is_dir():
         raise OSError(f"--out {out}: folder {target.parent} does not exist")
-    run = calibrate_in_station(seed=seed, poses=poses)
+    run = calibrate_in_station(seed=seed, poses=poses, scenario=scenario)
     print(f"hand–eye: {run.summary()}")
     for line in run.refused:
         print(f"  refused {line}")

@@ -97,8 +97,11 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="hand–eye calibration in the simulated station, or from --dataset DIR")
     c.add_argument("--out", default="calibration.json", help="calibration file to write (atomically)")
-    c.add_argument("--seed", type=seed_arg, default=0)
+    c.add_argument("--seed", type=seed_arg, default=None, help="view plan and noise seed (default 0)")
     c.add_argument("--dataset", help="calibrate from a dataset folder (trimule-dataset/1) instead of the station")
+    c.add_argument(
+        "--scenario", help="calibrate the camera of this scenario ([camera], [errors]; its seed unless --seed)"
+    )
 
     ms = sub.add_parser("measure", help="target poses per view of a dataset and, with a calibration, the datum in B")
     ms.add_argument("--dataset", required=True, help="dataset folder (trimule-dataset/1)")
@@ -189,6 +192,11 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "calibrate" and args.dataset:
         from app.pipeline.calibrate import run_calibrate_dataset
 
+        if args.scenario or args.seed is not None:
+            from app.dataset.errors import DatasetError
+
+            raise DatasetError("--dataset brings its own camera and poses: drop --scenario and --seed")
+
         run_calibrate_dataset(args.dataset, args.out)
         return 0
     if args.command == "measure":
@@ -208,8 +216,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     if args.command == "calibrate":
         from app.calibration import run_calibration
+        from app.station import load_scenario
 
-        run_calibration(out=args.out, seed=args.seed)
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        seed = args.seed if args.seed is not None else (scenario.seed if scenario is not None else 0)
+        run_calibration(out=args.out, seed=seed, scenario=scenario)
         return 0
     if args.command == "render":
         from app.station import render_scenario

@@ -32,7 +32,7 @@ from vision.camera import CameraModel
 from vision.compensation import BestFit, fit_datums
 from vision.exceptions import InputError, RefusedView
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
-from vision.pose import Measurement, PoseLimits, fuse_views, marker_in_base, measure_marker
+from vision.pose import Measurement, PoseLimits, fuse_views_robust, marker_in_base, measure_marker
 
 DATUM_MATCH_RADIUS = 0.15
 """A marker measured farther than this from the expected datum is another datum, m. The plate's
@@ -98,6 +98,7 @@ class DatumMeasurement:
         T_B_E: the controller pose of the (first) view.
         views: how many views the pose explains (1 for a single view).
         fused_covariance_B: of a fused pose, the 6x6 covariance of (δθ, δt) in B (rad, m).
+        outliers: of a fused pose, the indices of the measurements it left out.
     """
 
     station: int
@@ -107,6 +108,7 @@ class DatumMeasurement:
     T_B_E: np.ndarray
     views: int = 1
     fused_covariance_B: np.ndarray | None = None
+    outliers: tuple[int, ...] = ()
 
     @property
     def covariance_B(self) -> np.ndarray | None:
@@ -204,9 +206,10 @@ def fuse_datum(
     layout: MarkerLayout = DEFAULT_LAYOUT,
 ) -> DatumMeasurement:
     """One datum from several single-view measurements of it: the pose that explains every view's
-    circle centres at once (`vision.pose.fuse_views`, least squares on all reprojection residuals,
-    started from the first view's pose), with its covariance and view count; the first
-    measurement's detection and pose are kept for the reports.
+    circle centres at once (`vision.pose.fuse_views_robust`: least squares on all reprojection
+    residuals, started from the first view's pose, once more without a view it does not explain),
+    with its covariance and the count of views it explains; the first measurement's detection and
+    pose are kept for the reports.
 
     ``camera`` is the camera the measurements used (the calibrated one when ``intrinsics`` carry
     it); ``intrinsics`` also give the marker's scale.
@@ -218,7 +221,7 @@ def fuse_datum(
         return first
     cam = intrinsics.camera if intrinsics is not None and intrinsics.camera is not None else camera
     lay = intrinsics.layout(layout) if intrinsics is not None else layout
-    fused = fuse_views(
+    fused = fuse_views_robust(
         [np.asarray(m.T_B_E) @ X for m in measurements],
         [m.measurement.detection.centres_ideal_px for m in measurements],
         cam,
@@ -231,8 +234,9 @@ def fuse_datum(
         fused.T_B_T,
         first.measurement,
         first.T_B_E,
-        views=len(measurements),
+        views=len(measurements) - len(fused.outliers),
         fused_covariance_B=fused.covariance,
+        outliers=fused.outliers,
     )
 
 

@@ -602,6 +602,53 @@ class FusedPose:
     T_B_T: np.ndarray
     covariance: np.ndarray
     rms_px: np.ndarray
+    outliers: tuple[int, ...] = ()
+    """Indices of the input views `fuse_views_robust` left out (``rms_px`` covers the others)."""
+
+
+OUTLIER_FACTOR = 3.0
+"""`fuse_views_robust` leaves out a view whose rms residual exceeds this many times the median."""
+
+OUTLIER_FLOOR_PX = 0.02
+"""... and this many pixels: below it a view is as good as detection gets (ideal station ~0.007 px)."""
+
+
+def fuse_views_robust(
+    T_B_C: Sequence[np.ndarray],
+    points_px: Sequence[np.ndarray],
+    camera: CameraModel,
+    layout: PlanarPoints | Sequence[PlanarPoints] = DEFAULT_LAYOUT,
+    *,
+    T_B_T_init: np.ndarray | None = None,
+) -> FusedPose:
+    """`fuse_views`, then once more without the views the fused pose does not explain: those whose
+    rms residual exceeds `OUTLIER_FACTOR` × the median and `OUTLIER_FLOOR_PX` (a marker at the
+    image corner where the lens model is least sure, a disturbed detection). Needs 3 views to
+    judge; at least 2 are always kept. The left-out views are in ``outliers``.
+
+    Measured (S2, camera noise 2 grey levels and distortion k1 -0.05: one of 7 views with the
+    marker in the image corner, 0.069 px against a median 0.019 px): the datum's error along the
+    line of sight 0.022 → 0.005 mm.
+    """
+    first = fuse_views(T_B_C, points_px, camera, layout, T_B_T_init=T_B_T_init)
+    n = len(T_B_C)
+    if n < 3:
+        return first
+    limit = max(OUTLIER_FACTOR * float(np.median(first.rms_px)), OUTLIER_FLOOR_PX)
+    keep = [k for k in range(n) if first.rms_px[k] <= limit]
+    if len(keep) == n:
+        return first
+    if len(keep) < 2:
+        keep = sorted(np.argsort(first.rms_px)[:2].tolist())
+    layouts = layout if not hasattr(layout, "centres") else None
+    second = fuse_views(
+        [T_B_C[k] for k in keep],
+        [points_px[k] for k in keep],
+        camera,
+        layout if layouts is None else [layouts[k] for k in keep],  # type: ignore[index]
+        T_B_T_init=first.T_B_T,
+    )
+    return FusedPose(second.T_B_T, second.covariance, second.rms_px, tuple(k for k in range(n) if k not in keep))
 
 
 def fuse_views(

@@ -259,9 +259,10 @@ class WorkflowSteps(Preconditions):
     def calibrate(self, *, wait: bool = False) -> str:
         """Automatic hand-eye calibration in the simulated station (`app.calibration`), AX = XB.
 
-        The routine is a robot program in its own simulated station with the same scene (poses
-        planned with rotations about two axes, five OpenCV methods, degeneracy refused); the
-        operator's robot does not move. The result replaces X and invalidates later steps.
+        The routine is a robot program in its own simulated station with the same scene, camera
+        and error sources as the scenario's (poses planned with rotations about two axes, five
+        OpenCV methods, degeneracy refused); the operator's robot does not move. The result
+        replaces X and invalidates later steps.
         """
         self._require_estop_clear("calibration")
         try:
@@ -275,7 +276,7 @@ class WorkflowSteps(Preconditions):
             ) from None
 
         def run() -> str:
-            result = calibrate_in_station(seed=self.scenario.seed)
+            result = calibrate_in_station(seed=self.scenario.seed, scenario=self.scenario)
             with self._lock:
                 self._calibration, self._calibration_source = result, "calibrated in this session"
                 self._clear_estimates()

@@ -52,13 +52,17 @@ class ExtraViews(Preconditions):
 
     def _move_to(self, T_B_E: np.ndarray) -> bool:
         """Send a tool target (4x4 in B, m) through the teleop loop and wait until the robot stops;
-        True if it got there (the loop drops a target its limits do not let it reach)."""
+        True if the tool got there, spin included.
+
+        The loop drops a target its limits do not let it reach; and a 5-DOF target is only a tip
+        and an axis, which the wrist reaches in two ways (A, C) and (-A, C + π) that spin the
+        off-axis camera to different places, so the whole rotation is compared."""
         self.teleop.set_gizmo_pose(T_B_E)
         self._wait_motion("views")
         reached = self.teleop.state().T_B_E
         off = float(np.linalg.norm(reached[:3, 3] - T_B_E[:3, 3]))
-        turn = math.acos(max(-1.0, min(1.0, float(reached[:3, 2] @ T_B_E[:3, 2]))))
-        return off < 1e-5 and turn < 1e-4
+        cos_turn = (float(np.trace(reached[:3, :3].T @ T_B_E[:3, :3])) - 1.0) / 2.0
+        return off < 1e-5 and math.acos(max(-1.0, min(1.0, cos_turn))) < 1e-4
 
     def _visit_and_fuse(self, X: np.ndarray, views: list) -> str:
         from app.station.planning import plan_look_at
@@ -82,8 +86,11 @@ class ExtraViews(Preconditions):
             except UnreachableError:
                 skipped.append(f"{where}: out of reach")
                 continue
+            if plan.position_error > PLAN_TOLERANCE[0] or plan.axis_error > PLAN_TOLERANCE[1]:
+                skipped.append(f"{where}: the 5-DOF wrist cannot aim the camera there")
+                continue
             if not self._move_to(plan.T_B_E):
-                skipped.append(f"{where}: no path the teleop limits allow from the previous view")
+                skipped.append(f"{where}: not reached (teleop limits or the wrist's other solution)")
                 continue
             reached_poses.append(plan.T_B_E)
             capture, _ = self._capture_now(with_truth=False)
@@ -119,6 +126,10 @@ class ExtraViews(Preconditions):
             + f"); the estimate moved {moved:.4f} mm, {sigma}. Compensate next."
         )
 
+
+PLAN_TOLERANCE = (0.001, math.radians(0.5))
+"""A planned view whose camera misses the requested centre or axis by more (m, rad) is skipped:
+the marker would sit off-centre, where the lens model is least sure."""
 
 VIEW_AZIMUTH_OFFSET = math.radians(45.0)
 """The extra views' azimuths either side of the estimate's view direction, rad."""
