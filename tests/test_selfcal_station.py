@@ -108,3 +108,17 @@ def test_the_app_shows_and_uses_a_loaded_self_calibration(run, tmp_path):
         assert "Camera (self-calibrated): fx 443." in session.steps_md()
         assert session._calibration_intrinsics().camera.fx == pytest.approx(run.joint.K[0, 0])
         assert session.results()["calibrated_camera"]["sigma"]["fx"] == pytest.approx(run.joint.sigma["fx"])
+
+
+def test_trimule_calibrate_calibrates_the_scenarios_camera(tmp_path, capsys):
+    """`trimule calibrate --scenario FILE` (and the session's Calibrate hand-eye) calibrates the
+    camera the scenario measures with: its distortion is found, not the ideal camera's zero."""
+    from app.cli import main
+
+    scenario = tmp_path / "distorted.toml"
+    scenario.write_text("station = 2\nseed = 4\n[camera]\ndistortion = [-0.05, 0.01, 0, 0, 0]\n")
+    assert main(["calibrate", "--scenario", str(scenario), "--out", str(tmp_path / "cal.json")]) == 0
+    cal = load_calibration(tmp_path / "cal.json")
+    assert abs(cal.camera.dist[0] + 0.05) < 0.003  # measured -0.0510 (the ideal camera: 0.0001)
+    code = main(["calibrate", "--dataset", str(tmp_path), "--scenario", str(scenario), "--out", str(tmp_path / "x")])
+    assert code == 2 and "--dataset brings its own camera and poses" in capsys.readouterr().err
