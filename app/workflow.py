@@ -32,7 +32,7 @@ from vision.camera import CameraModel
 from vision.compensation import BestFit, fit_datums
 from vision.exceptions import InputError, RefusedView
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
-from vision.pose import Measurement, PoseLimits, fuse_views_robust, marker_in_base, measure_marker
+from vision.pose import Measurement, PoseLimits, fuse_views, marker_in_base, measure_marker
 
 DATUM_MATCH_RADIUS = 0.15
 """A marker measured farther than this from the expected datum is another datum, m. The plate's
@@ -206,10 +206,10 @@ def fuse_datum(
     layout: MarkerLayout = DEFAULT_LAYOUT,
 ) -> DatumMeasurement:
     """One datum from several single-view measurements of it: the pose that explains every view's
-    circle centres at once (`vision.pose.fuse_views_robust`: least squares on all reprojection
-    residuals, started from the first view's pose, once more without a view it does not explain),
-    with its covariance and the count of views it explains; the first measurement's detection and
-    pose are kept for the reports.
+    circle centres at once (`vision.pose.fuse_views` with ``reject_outliers``: least squares on
+    all reprojection residuals, started from the first view's pose, once more without a view it
+    does not explain), with its covariance and the count of views it explains; the first
+    measurement's detection and pose are kept for the reports.
 
     ``camera`` is the camera the measurements used (the calibrated one when ``intrinsics`` carry
     it); ``intrinsics`` also give the marker's scale.
@@ -221,12 +221,13 @@ def fuse_datum(
         return first
     cam = intrinsics.camera if intrinsics is not None and intrinsics.camera is not None else camera
     lay = intrinsics.layout(layout) if intrinsics is not None else layout
-    fused = fuse_views_robust(
+    fused = fuse_views(
         [np.asarray(m.T_B_E) @ X for m in measurements],
         [m.measurement.detection.centres_ideal_px for m in measurements],
         cam,
         lay,
         T_B_T_init=first.T_B_T,
+        reject_outliers=True,
     )
     return DatumMeasurement(
         first.station,

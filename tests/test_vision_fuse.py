@@ -177,18 +177,18 @@ def test_fusing_distorted_circles_uses_the_bending_corrected_points() -> None:
 
 
 def test_robust_fusion_leaves_out_the_view_it_does_not_explain() -> None:
-    from vision.pose import OUTLIER_FLOOR_PX, fuse_views_robust
+    from vision.pose import OUTLIER_FLOOR_PX
 
     rng = np.random.default_rng(5)
     T_B_T, T_B_C, sets, images = _scene(rng, 0.004, views=6)
     noisy = [im + rng.normal(0.0, 0.01, im.shape) for im in images]  # detection noise, 0.01 px
-    clean = fuse_views_robust(T_B_C, noisy, CAM, sets)
+    clean = fuse_views(T_B_C, noisy, CAM, sets, reject_outliers=True)
     assert clean.outliers == () and np.allclose(clean.T_B_T, fuse_views(T_B_C, noisy, CAM, sets).T_B_T)
     # One view's centres bent by 0.15 px (a lens model wrong in an image corner): left out.
     bent = list(noisy)
     bent[3] = noisy[3] + 0.15 * np.sign(noisy[3] - noisy[3].mean(axis=0))
-    plain, robust = fuse_views(T_B_C, bent, CAM, sets), fuse_views_robust(T_B_C, bent, CAM, sets)
+    plain, robust = fuse_views(T_B_C, bent, CAM, sets), fuse_views(T_B_C, bent, CAM, sets, reject_outliers=True)
     assert robust.outliers == (3,) and len(robust.rms_px) == 5 and robust.rms_px.max() < OUTLIER_FLOOR_PX
     assert _errors(robust.T_B_T, T_B_T)[0] < 0.2 * _errors(plain.T_B_T, T_B_T)[0]  # measured 1.8 vs 24.7 µm
     # Two views cannot tell which one is wrong: both are kept.
-    assert fuse_views_robust(T_B_C[2:4], bent[2:4], CAM, sets[2:4]).outliers == ()
+    assert fuse_views(T_B_C[2:4], bent[2:4], CAM, sets[2:4], reject_outliers=True).outliers == ()

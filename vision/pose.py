@@ -603,52 +603,15 @@ class FusedPose:
     covariance: np.ndarray
     rms_px: np.ndarray
     outliers: tuple[int, ...] = ()
-    """Indices of the input views `fuse_views_robust` left out (``rms_px`` covers the others)."""
+    """Indices of the input views left out (``fuse_views(reject_outliers=True)``; ``rms_px``
+    covers the others)."""
 
 
 OUTLIER_FACTOR = 3.0
-"""`fuse_views_robust` leaves out a view whose rms residual exceeds this many times the median."""
+"""``fuse_views(reject_outliers=True)`` leaves out a view whose rms residual exceeds this many times the median."""
 
 OUTLIER_FLOOR_PX = 0.02
 """... and this many pixels: below it a view is as good as detection gets (ideal station ~0.007 px)."""
-
-
-def fuse_views_robust(
-    T_B_C: Sequence[np.ndarray],
-    points_px: Sequence[np.ndarray],
-    camera: CameraModel,
-    layout: PlanarPoints | Sequence[PlanarPoints] = DEFAULT_LAYOUT,
-    *,
-    T_B_T_init: np.ndarray | None = None,
-) -> FusedPose:
-    """`fuse_views`, then once more without the views the fused pose does not explain: those whose
-    rms residual exceeds `OUTLIER_FACTOR` × the median and `OUTLIER_FLOOR_PX` (a marker at the
-    image corner where the lens model is least sure, a disturbed detection). Needs 3 views to
-    judge; at least 2 are always kept. The left-out views are in ``outliers``.
-
-    Measured (S2, camera noise 2 grey levels and distortion k1 -0.05: one of 7 views with the
-    marker in the image corner, 0.069 px against a median 0.019 px): the datum's error along the
-    line of sight 0.022 → 0.005 mm.
-    """
-    first = fuse_views(T_B_C, points_px, camera, layout, T_B_T_init=T_B_T_init)
-    n = len(T_B_C)
-    if n < 3:
-        return first
-    limit = max(OUTLIER_FACTOR * float(np.median(first.rms_px)), OUTLIER_FLOOR_PX)
-    keep = [k for k in range(n) if first.rms_px[k] <= limit]
-    if len(keep) == n:
-        return first
-    if len(keep) < 2:
-        keep = sorted(np.argsort(first.rms_px)[:2].tolist())
-    layouts = layout if not hasattr(layout, "centres") else None
-    second = fuse_views(
-        [T_B_C[k] for k in keep],
-        [points_px[k] for k in keep],
-        camera,
-        layout if layouts is None else [layouts[k] for k in keep],  # type: ignore[index]
-        T_B_T_init=first.T_B_T,
-    )
-    return FusedPose(second.T_B_T, second.covariance, second.rms_px, tuple(k for k in range(n) if k not in keep))
 
 
 def fuse_views(
@@ -658,6 +621,7 @@ def fuse_views(
     layout: PlanarPoints | Sequence[PlanarPoints] = DEFAULT_LAYOUT,
     *,
     T_B_T_init: np.ndarray | None = None,
+    reject_outliers: bool = False,
 ) -> FusedPose:
     """One target pose from several views: least squares on all views' reprojection residuals.
 
@@ -674,6 +638,12 @@ def fuse_views(
             points seen) or one per view, each with that view's own points in the order of its
             ``points_px`` (a board's detected subset: ChArUco corners by id).
         T_B_T_init: start value; default the chordal mean of the per-view PnP poses.
+        reject_outliers: fit once more without the views the fused pose does not explain: rms
+            residual above `OUTLIER_FACTOR` × the median and `OUTLIER_FLOOR_PX` (a marker in the
+            image corner where the lens model is least sure, a disturbed detection); they are in
+            ``outliers``. It needs 3 views to judge and keeps at least 2. Measured (S2, camera
+            noise 2 grey levels, k1 -0.05: one of 7 views with the marker in the image corner,
+            0.069 px against a median 0.019 px): datum error along the line of sight 0.022 → 0.005 mm.
 
     Raises:
         InputError: counts or shapes that do not match (named).
@@ -717,7 +687,17 @@ def fuse_views(
     dof = max(sol.fun.size - 6, 1)
     s2 = max(float(sol.fun @ sol.fun) / dof, 1e-8)
     cov = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
-    return FusedPose(T_B_T=T, covariance=cov, rms_px=rms)
+    fused = FusedPose(T_B_T=T, covariance=cov, rms_px=rms)
+    if not reject_outliers or n < 3:
+        return fused
+    limit = max(OUTLIER_FACTOR * float(np.median(rms)), OUTLIER_FLOOR_PX)
+    keep = [k for k in range(n) if rms[k] <= limit] if rms.max() > limit else list(range(n))
+    if len(keep) == n:
+        return fused
+    if len(keep) < 2:
+        keep = sorted(np.argsort(rms)[:2].tolist())
+    again = fuse_views([Ts[k] for k in keep], [obs[k] for k in keep], camera, [targets[k] for k in keep], T_B_T_init=T)
+    return FusedPose(again.T_B_T, again.covariance, again.rms_px, tuple(k for k in range(n) if k not in keep))
 
 
 def stock_baseline(

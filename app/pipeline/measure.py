@@ -5,9 +5,9 @@ T_E_C, and its K/dist and marker scale when it has them): per view ``T_B_T = T_B
 (paper eq. 6) and, per datum (the view's ``datum``, default 0), the fused ``T_B_T``:
 
 * Views measured from images, every target kind (``fusion: "reprojection"``): the one pose that
-  explains all the datum's views at once (`vision.pose.fuse_views_robust`, least squares on all
-  reprojection residuals in ideal pixels, once more without a view it does not explain: listed
-  in ``outliers``, as the app's `app.workflow.fuse_datum`), each view with
+  explains all the datum's views at once (`vision.pose.fuse_views` with ``reject_outliers``:
+  least squares on all reprojection residuals in ideal pixels, once more without a view it does
+  not explain, listed in ``outliers``; as the app's `app.workflow.fuse_datum`), each view with
   its own detected points (their object points in T, the ids it saw: a ChArUco view may see a
   subset). The model is what the detector measured: for circles (our marker, ``acircles``,
   ``circles``) the centre of the imaged ellipse (eccentricity, with the radius the view's pose
@@ -39,7 +39,7 @@ from app.pipeline.observe import Observation, camera_model, observe_all
 from vision.camera import CameraModel
 from vision.handeye import write_json_atomic
 from vision.marker import DEFAULT_LAYOUT, scaled_layout
-from vision.pose import fuse_views_robust
+from vision.pose import fuse_views
 from vision.rigid import project_poses
 from vision.targets.pose import PointSet
 
@@ -84,7 +84,7 @@ def fuse_datum_views(obs: list[Observation], X: np.ndarray, camera: CameraModel 
 
     With a camera and every view's image points (any target kind measured from images), each
     view's own points (its ids' object points in T with their radii: circles, or corners at 0)
-    are fused by reprojection (`vision.pose.fuse_views_robust`); else the mean of the per-view poses.
+    are fused by reprojection (`vision.pose.fuse_views`, outliers left out); else the mean of the per-view poses.
 
     Raises:
         vision.exceptions.InputError: a view's target points are not planar in T (named).
@@ -95,8 +95,13 @@ def fuse_datum_views(obs: list[Observation], X: np.ndarray, camera: CameraModel 
         o.image_points is not None and o.object_points is not None and o.radii is not None for o in obs
     ):
         points = [PointSet.from_points_3d(o.object_points, o.radii, f"view {o.view.name}") for o in obs]
-        fused = fuse_views_robust(
-            [o.view.T_B_E @ X for o in obs], [o.image_points for o in obs], camera, points, T_B_T_init=per_view[0]
+        fused = fuse_views(
+            [o.view.T_B_E @ X for o in obs],
+            [o.image_points for o in obs],
+            camera,
+            points,
+            T_B_T_init=per_view[0],
+            reject_outliers=True,
         )
         F = fused.T_B_T
         sd = np.sqrt(np.clip(np.diag(fused.covariance), 0.0, None))
