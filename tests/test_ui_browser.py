@@ -379,6 +379,9 @@ def test_failing_steps_show_the_message_and_the_next_step_works(playwright_insta
             shutil.copy(cal_path, later_cal)
             page.get_by_role("button", name="Load calibration").click()
             wait_text(page, r"^Calibration loaded from")
+            # No estimate yet: Add views says what it needs (its robot program: tests/test_session_workflow.py).
+            page.get_by_role("button", name="Add views").click()
+            wait_text(page, r"Add views needs the chosen datum's estimate: click Estimate pose first")
             # E-stop latched: jogging is refused until reset; then it moves.
             tab(page, "Move")
             page.get_by_role("button", name="E-STOP", exact=True).click()

@@ -23,9 +23,9 @@ from app.session.steps import STEP_TITLES, Preconditions, StepError
 
 def _align_azimuths(datum: int) -> tuple[float, ...]:
     """View-tilt directions (rad, in the marker frame) tried for a datum, in order
-    (`app.experiments.DATUM_AZIMUTHS`): each keeps the camera on the side away from the plate's
+    (`app.workflow.DATUM_AZIMUTHS`): each keeps the camera on the side away from the plate's
     other datum, so that one stays out of the picture."""
-    from app.experiments import DATUM_AZIMUTHS
+    from app.workflow import DATUM_AZIMUTHS
 
     return tuple(DATUM_AZIMUTHS[datum])
 
@@ -416,8 +416,8 @@ class Guidance(Preconditions):
         raise StepError("align", "reachable_pose", "Auto-align: no measuring pose is reachable from here.")
 
     def _wait_motion(self, step: str = "align", timeout: float = 30.0) -> None:
-        """Wait until the teleop loop has reached its target and stopped; `StepError` (naming
-        ``step``) on e-stop, a released deadman or a timeout."""
+        """Wait until the teleop loop has reached its target and stopped; ``step`` (a `STEP_TITLES`
+        key) names the robot program in the `StepError` raised on e-stop, deadman release or timeout."""
         title = STEP_TITLES[step].removesuffix(" (optional)")
         t_end = time.monotonic() + timeout
         time.sleep(0.05)
@@ -430,8 +430,7 @@ class Guidance(Preconditions):
             if s.target is None and not s.moving:
                 return
             time.sleep(0.02)
-        why = f"{title}: the robot did not reach the planned view in {timeout:.0f} s."
-        raise StepError(step, "reachable_pose", why)
+        raise StepError(step, "reachable_pose", f"{title}: the robot did not reach its next pose in time.")
 
 
 def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> float:
