@@ -282,7 +282,7 @@ def test_headless_workflow_finds_a_datum_the_nominal_aim_puts_at_the_border(cal_
     primary, secondary = out.getvalue().split("Working on datum 1 (secondary)", 1)
     assert "then toward the marker as seen (2 views)" in primary, primary
     assert "Auto-align done" in primary and "Auto-align done" in secondary
-    assert max(max(h["after_mm"]) for h in results["holes"]) < 0.012  # measured 0.0040 mm
+    assert max(max(h["after_mm"]) for h in results["holes"]) < 0.01  # measured 0.0027 mm (0.0040 from one view)
 
 
 def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
