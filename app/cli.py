@@ -76,7 +76,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", help="scenario TOML to start with (default: the embedded scene)")
     s.add_argument("--calibration", help="hand–eye calibration file to load (default: ./calibration.json)")
     s.add_argument("--log", help="session log to keep (JSON, rewritten atomically after every step)")
-    s.add_argument("--headless", action="store_true", help="run guide → capture → estimate → compensate, print it")
+    s.add_argument(
+        "--headless",
+        action="store_true",
+        help="run guide → align → capture → estimate → add views → compensate, print it",
+    )
+    s.add_argument("--json", dest="json_path", help="with --headless: write the session's results (JSON) here")
     s.add_argument("--camera", metavar="SOURCE", help="a real camera: device index, URL, video file or image folder")
     s.add_argument("--camera-model", metavar="FILE", help="its intrinsics: JSON with K, dist, width, height")
     s.add_argument("--camera-fovy", type=float, metavar="DEG", help="or a nominal pinhole of this vertical FOV")
@@ -157,10 +162,12 @@ def _dispatch(args: argparse.Namespace) -> int:
         if args.calibration and not os.path.isfile(args.calibration):
             raise FileNotFoundError(f"--calibration {args.calibration}: no such file (trimule calibrate writes one)")
         sources = _camera_sources(args)
+        if args.json_path and not args.headless:
+            raise OSError("--json is for --headless (the browser app has Download JSON)")
         if args.headless:
             from app.headless import run_headless
 
-            return run_headless(args.scenario, calibration=args.calibration)
+            return run_headless(args.scenario, calibration=args.calibration, json_path=args.json_path)
         from app.ui.server import serve
 
         serve(

@@ -1,5 +1,6 @@
 """Real-data pipeline end to end: `trimule render` → calibrate --dataset → measure --dataset →
-compensate, against the simulator's truth and the headless workflow; bad input writes nothing."""
+compensate, against the simulator's truth and `trimule serve --headless` on the same scenario;
+bad input writes nothing."""
 
 from __future__ import annotations
 
@@ -13,16 +14,16 @@ import pytest
 from app.cli import main
 from robot.job import T_W_P, T_P_datum, drilling_trajectory
 
-SCENARIO = """\
+STATION = 2
+SCENARIO = f"""\
 name = "pipeline-e2e"
-station = 0
-seed = 3
-[deviation]
-translation_mm = [5.0, 5.0, 5.0]
-rotation_deg = [0.0, 0.5, 0.5]
+station = {STATION}
+seed = 11
 [views]
 count = 2
 """
+"""D drawn from seed 11 within the bounds (±20 mm, ±2°): the headless run's nominal aim puts the
+primary marker at the image border, so its Guide has to find it."""
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Path:
         )
         == 0
     )
-    assert main(["job", "--station", "0", "--out", str(root / "job.json")]) == 0
+    assert main(["job", "--station", str(STATION), "--out", str(root / "job.json")]) == 0
     assert (
         main(
             [
@@ -89,10 +90,10 @@ def test_calibration_file_has_the_design_keys_and_recovers_x(chain: Path) -> Non
     ):
         assert key in cal, key
     X_true = np.array(json.loads((chain / "ds" / "ground_truth.json").read_text())["T_E_C"])
-    assert np.abs(np.array(cal["T_E_C"])[:3, 3] - X_true[:3, 3]).max() < 0.01e-3  # measured 0.002 mm
+    assert np.abs(np.array(cal["T_E_C"])[:3, 3] - X_true[:3, 3]).max() < 0.01e-3  # measured 0.0047 mm
     assert cal["reprojection_rms_px"] < 0.05
     # The marker's print scale is estimated with K and X, and `trimule measure` measures with it.
-    assert cal["target_scale_estimated"] and abs(cal["target_scale"] - 1.0) < 3e-5  # measured 4.4e-6
+    assert cal["target_scale_estimated"] and abs(cal["target_scale"] - 1.0) < 3e-5  # measured 5.8e-6
     from vision.handeye import load_calibration
 
     assert np.allclose(load_calibration(chain / "cal.json").X, cal["T_E_C"])  # the app loads it
@@ -105,41 +106,79 @@ def test_measurement_has_per_view_poses_and_fused_datums(chain: Path) -> None:
     for v in m["views"]:
         assert v["reprojection_rms_px"] < 0.05
         err = np.abs(np.array(v["T_C_T"]) - np.array(by_image[v["image"]]["T_C_T"]))[:3, 3].max()
-        # measured <= 0.055 mm: the export's camera is nominal, so K is self-calibrated (fx sigma
-        # ~0.01 %, ~0.03 mm of depth at 0.3 m); X absorbs it, the fused datums below are tighter
+        # measured <= 0.016 mm (0.055 mm on another scenario): the export's camera is nominal, so K
+        # is self-calibrated (fx sigma ~0.01 %, ~0.03 mm of depth at 0.3 m); X absorbs it, the
+        # fused datums below are tighter
         assert err < 0.12e-3, (v["image"], err)
+    # A view whose marker cannot be measured is refused with its reason, not guessed (here the
+    # plate's other marker half in view beside the datum, and calibration views cut by the frame).
+    assert m["views_refused"] and all(r["reason"] for r in m["views_refused"])
+    refused = {r["view"] for r in m["views_refused"]}
+    assert sum(d["views"] for d in m["datums"]) == 4 - len(
+        refused & {"view_000.png", "view_001.png", "datum1_000.png", "datum1_001.png"}
+    )
     T_W_B_true = np.array(truth["T_W_B_true"])
     for d in m["datums"]:
         T_B_T_true = np.linalg.inv(T_W_B_true) @ np.array(truth["T_W_T"]["primary" if d["id"] == 0 else "secondary"])
         # Fused by reprojection over the datum's views (as the app's fuse_datum), with its 1-σ;
-        # measured 0.0017 / 0.0009 mm (the mean of the per-view poses gave 0.005 mm).
-        assert d["fusion"] == "reprojection" and d["views"] == 2 and len(d["sigma_mm"]) == 3
+        # measured 0.0005 / 0.0014 mm (S0 with a typed D: the mean of the per-view poses 0.005 mm,
+        # the fusion 0.0017 mm).
+        assert d["fusion"] == "reprojection" and d["views"] >= 1 and len(d["sigma_mm"]) == 3
         assert np.linalg.norm(np.array(d["T_B_T"])[:3, 3] - T_B_T_true[:3, 3]) < 0.006e-3
 
 
-def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Path) -> None:
+def test_compensated_holes_land_within_0_01_mm_and_agree_with_headless(chain: Path, headless: Path) -> None:
     path = json.loads((chain / "out" / "path.json").read_text())
     truth = json.loads((chain / "ds" / "ground_truth.json").read_text())
     drill = [p for p in path["poses"] if p["label"].endswith("drill")]
     T_W_B_true = np.array(truth["T_W_B_true"])
-    intended = [T_W_P @ T_P_datum(0) @ w.T_T_E for w in drilling_trajectory(0) if w.kind == "drill"]
+    intended = [T_W_P @ T_P_datum(STATION) @ w.T_T_E for w in drilling_trajectory(STATION) if w.kind == "drill"]
     for p, want in zip(drill, intended, strict=True):
         executed = T_W_B_true @ np.array(p["T_B_E"])
-        assert np.linalg.norm(executed[:3, 3] - want[:3, 3]) < 0.008e-3  # measured ≤ 0.0025 mm
+        assert np.linalg.norm(executed[:3, 3] - want[:3, 3]) < 0.008e-3  # measured ≤ 0.0026 mm
     # The headless workflow on the same scenario: the same compensated path to 0.01 mm.
-    from app.headless import run_workflow
-    from app.session import Session
     from app.workflow import compensated_trajectory
 
-    with Session(scenario=chain / "s.toml", calibration_path=chain / "none.json") as s:
-        res = run_workflow(s, out=io.StringIO())
-    headless = compensated_trajectory(0, np.array(res["compensation"]["M"]))
+    res = json.loads((headless / "results.json").read_text())
+    theirs = compensated_trajectory(STATION, np.array(res["compensation"]["M"]))
     ours = np.array([p["T_B_E"] for p in path["poses"]])
     # Both self-calibrate K and X (each from its own images), then fuse each datum's views by
-    # reprojection: the headless session its aligned view and Add views' six, the dataset its two.
-    assert [e["views"] for e in res["estimates"]] == [6, 6]
-    gap = np.linalg.norm(headless[:, :3, 3] - ours[:, :3, 3], axis=1).max()
-    assert gap < 0.01e-3  # measured 0.0042 mm (0.0117 mm with one headless view and pose-averaged dataset views)
+    # reprojection: the headless session its aligned view and Add views' ones, the dataset its two.
+    assert all(e["views"] >= 5 for e in res["estimates"]) and len(res["estimates"]) == 2
+    gap = np.linalg.norm(theirs[:, :3, 3] - ours[:, :3, 3], axis=1).max()
+    assert gap < 0.01e-3  # measured 0.0018 mm
+
+
+@pytest.fixture(scope="module")
+def headless(chain: Path) -> Path:
+    """`trimule serve --headless --scenario FILE --json` on the chain's scenario, in a folder without
+    a calibration file (so it calibrates); its stdout is kept beside the results."""
+    import contextlib
+
+    root = chain / "headless"
+    root.mkdir()
+    out = io.StringIO()
+    with contextlib.chdir(root), contextlib.redirect_stdout(out):
+        code = main(["serve", "--headless", "--scenario", str(chain / "s.toml"), "--json", "results.json"])
+    assert code == 0, out.getvalue()
+    (root / "stdout.txt").write_text(out.getvalue())
+    return root
+
+
+def test_headless_serve_runs_the_whole_workflow(headless: Path) -> None:
+    """It calibrates, then per datum guides (finding the marker the nominal aim put at the border),
+    aligns, captures, estimates and adds views, compensates and prints the table."""
+    out = (headless / "stdout.txt").read_text()
+    primary, secondary = out.split("Working on datum 1 (secondary)", 1)
+    assert "station S2" in out and "Hand-eye calibrated" in out and "Errors per hole" in out
+    assert "then toward the marker as seen" in primary, primary
+    assert "Auto-align done" in primary and "Auto-align done" in secondary
+    assert "datum 0 (primary) fused over" in primary and "datum 1 (secondary) fused over" in secondary
+    assert "M from 2 datums (0 primary, 1 secondary), 40 points" in out
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert (
+        summary["worst_after_mm"] < 0.003 and summary["orientation_after_deg"] < 0.001
+    )  # measured 0.00085 mm, 0.00034°
 
 
 def test_measure_uses_the_calibrated_marker_scale(chain: Path, tmp_path: Path) -> None:

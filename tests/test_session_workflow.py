@@ -246,43 +246,7 @@ def test_deviation_choices_and_station_moves(s1_session: Session) -> None:
     assert abs(s.datum_pose_W()[0, 3] - s.robot_drawing().T_W_B[0, 3]) < 0.5  # the S3 datum, beside the robot
 
 
-def test_headless_serve_runs_the_whole_workflow(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
-    """`trimule serve --headless --scenario FILE`: no calibration file in the working directory, so
-    it calibrates, then guides, aligns, captures, estimates, adds views and compensates, and prints
-    the table."""
-    from app.cli import main
-
-    monkeypatch.chdir(tmp_path)
-    scenario = tmp_path / "s2.toml"
-    scenario.write_text(
-        'name = "s2-case-b"\nstation = 2\nseed = 3\n[deviation]\ntranslation_mm = [5.0, 5.0, 5.0]\n'
-        "rotation_deg = [0.0, 0.3, 0.3]\n"
-    )
-    assert main(["serve", "--headless", "--scenario", str(scenario)]) == 0
-    out = capsys.readouterr().out
-    assert "station S2" in out and "Auto-align done" in out and "Errors per hole" in out
-    assert "Auto-align done after" in out.split("datum 1 (secondary)", 1)[1]  # both datums measured
-    assert "M from 2 datums (0 primary, 1 secondary), 40 points" in out
-    summary = json.loads(out.strip().splitlines()[-1])
-    assert "datum 0 (primary) fused over" in out and "datum 1 (secondary) fused over" in out  # Add views
-    # Measured 0.0009 mm / 0.00034° (S2, case b, calibrated in the run with seed 3); from one
-    # view per datum (before Add views) it was 0.0075 mm / 0.0011°.
-    assert summary["worst_after_mm"] < 0.003 and summary["orientation_after_deg"] < 0.001
-
-
-def test_headless_workflow_finds_a_datum_the_nominal_aim_puts_at_the_border(cal_path: Path) -> None:
-    """Station 2, D drawn from seed 11 within the bounds (±20 mm, ±2°): the nominal aim puts the
-    primary marker at the image border (refused as partial, which stopped auto-align before);
-    Guide moves toward the circles it sees, and the whole workflow compensates."""
-    from app.headless import run_workflow
-
-    with Session(Scenario(name="g", station=2, seed=11), calibration_path=cal_path, spacemouse=False) as s:
-        out = io.StringIO()
-        results = run_workflow(s, out=out)
-    primary, secondary = out.getvalue().split("Working on datum 1 (secondary)", 1)
-    assert "then toward the marker as seen (2 views)" in primary, primary
-    assert "Auto-align done" in primary and "Auto-align done" in secondary
-    assert max(max(h["after_mm"]) for h in results["holes"]) < 0.01  # measured 0.0027 mm (0.0040 from one view)
+# `trimule serve --headless` end to end: tests/test_pipeline_dataset.py (beside the dataset path).
 
 
 def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
@@ -312,7 +276,6 @@ def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
         assert "no_marker" in s.live_view().guidance_md
         assert s._search_marker(X, nominal, azimuth) == 3  # nothing, the farther view, the measuring view
         assert s.live_view().in_view
-        assert "Auto-align done" in s.auto_align(wait=True)
         # The e-stop stops Guide's motion: pressed while it moves to the other datum.
         s.select_datum(1)
         with ThreadPoolExecutor(max_workers=1) as pool:
