@@ -36,7 +36,8 @@ from vision.pose import Measurement, PoseLimits, fuse_views, marker_in_base, mea
 
 DATUM_MATCH_RADIUS = 0.15
 """A marker measured farther than this from the expected datum is another datum, m. The plate's
-datums are 0.36 m apart; the deviation bounds (±20 mm, ±2° at ~2 m) move a datum ≤ ~0.09 m."""
+datums are 0.36 m apart; a corner of the deviation bounds (±20 mm, ±2° at ~2 m) moves a datum up
+to 0.131 m from its nominal place (station 1's primary), 19 mm inside this limit."""
 
 MEASURING_DISTANCE = 0.30
 """Camera centre to marker origin for a measurement, m (paper camera: near 0.2, far 0.6)."""
