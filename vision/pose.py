@@ -643,7 +643,7 @@ def fuse_views(
             image corner where the lens model is least sure, a disturbed detection); they are in
             ``outliers``. It needs 3 views to judge and keeps at least 2. Measured (S2, camera
             noise 2 grey levels, k1 -0.05: one of 7 views with the marker in the image corner,
-            0.069 px against a median 0.019 px): datum error along the line of sight 0.022 → 0.005 mm.
+            0.069 px against a median 0.019 px): datum error along the line of sight 0.022 → 0.0024 mm.
 
     Raises:
         InputError: counts or shapes that do not match (named).
