@@ -320,17 +320,25 @@ class Guidance(Preconditions):
             raise StepError("guide", "camera", f"Guide: {exc}") from None
 
     def _look_plan(
-        self, step: str, X: np.ndarray, T_B_T: np.ndarray, distance: float, tilt: float, azimuth: float | None = None
+        self,
+        step: str,
+        X: np.ndarray,
+        T_B_T: np.ndarray,
+        distance: float,
+        tilt: float,
+        azimuth: float | None = None,
+        *,
+        others: bool = True,
     ):
         """The camera plan looking at ``T_B_T`` from ``distance`` and ``tilt``, trying ``azimuth``
-        first and then the datum's other azimuths (`_align_azimuths`); (plan, azimuth). Raises
-        `StepError` (``reachable_pose``) when none is reachable."""
+        first and then (with ``others``) the datum's other azimuths (`_align_azimuths`);
+        (plan, azimuth). Raises `StepError` (``reachable_pose``) when none is reachable."""
         from app.station.planning import plan_look_at
         from robot.errors import UnreachableError
 
         order = _align_azimuths(self._datum)
         if azimuth is not None:
-            order = (azimuth, *(a for a in order if a != azimuth))
+            order = (azimuth, *(a for a in order if a != azimuth)) if others else (azimuth,)
         error: Exception | None = None
         for az in order:
             try:
@@ -338,10 +346,11 @@ class Guidance(Preconditions):
                 return plan, az
             except UnreachableError as exc:
                 error = exc
+        title = STEP_TITLES[step].removesuffix(" (optional)")
         raise StepError(
             step,
             "reachable_pose",
-            f"{STEP_TITLES[step]}: no view of {self._datum_label()} from {distance * 1e3:.0f} mm at "
+            f"{title}: no view of {self._datum_label()} from {distance * 1e3:.0f} mm at "
             f"{math.degrees(tilt):.0f}° is reachable ({error}).",
         )
 
@@ -373,7 +382,10 @@ class Guidance(Preconditions):
         tol_mm, tol_deg = ALIGN_TOLERANCE[0] * 1e3, math.degrees(ALIGN_TOLERANCE[1])
         where = self._datum_label(measured.datum)
         for moves in range(ALIGN_MAX_MOVES + 1):
-            plan, azimuth = self._measuring_plan(X, measured, azimuth)
+            # Once an azimuth worked it is kept: a swing to another would undo the alignment.
+            plan, azimuth = self._look_plan(
+                "align", X, measured.T_B_T, MEASURING_DISTANCE, MEASURING_TILT, azimuth, others=azimuth is None
+            )
             current = self.teleop.state().T_B_E @ X
             d_mm = float(np.linalg.norm(plan.T_B_C[:3, 3] - current[:3, 3])) * 1e3
             d_deg = math.degrees(math.acos(max(-1.0, min(1.0, float(plan.T_B_C[:3, 2] @ current[:3, 2])))))
@@ -398,22 +410,6 @@ class Guidance(Preconditions):
             f"Auto-align NOT aligned: stopped after {ALIGN_MAX_MOVES} moves with {residual}. "
             "Run Auto-align again, or guide closer and capture (the estimate reports its own quality)."
         )
-
-    def _measuring_plan(self, X: np.ndarray, measured, azimuth: float | None):
-        """The camera plan at the measuring distance and tilt from a measured datum, keeping the
-        azimuth once one worked (raises `StepError` when none is reachable); (plan, azimuth)."""
-        from app.station.planning import plan_look_at
-        from app.workflow import MEASURING_DISTANCE, MEASURING_TILT
-        from robot.errors import UnreachableError
-
-        C_prev = self.teleop.state().joints.C
-        for az in (azimuth,) if azimuth is not None else _align_azimuths(measured.datum):
-            try:
-                plan = plan_look_at(measured.T_B_T, MEASURING_DISTANCE, MEASURING_TILT, az, X, C_previous=C_prev)
-                return plan, az
-            except UnreachableError:
-                continue
-        raise StepError("align", "reachable_pose", "Auto-align: no measuring pose is reachable from here.")
 
     def _wait_motion(self, step: str = "align", timeout: float = 30.0) -> None:
         """Wait until the teleop loop has reached its target and stopped; ``step`` (a `STEP_TITLES`
