@@ -9,6 +9,7 @@ function with the same result."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import subprocess
@@ -56,6 +57,12 @@ class Sealed:
 def _ideal_spec(trial: int = 0, cases: tuple[str, ...] = ("case-c",)) -> TrialSpec:
     _, levels = load_levels("ideal")
     return TrialSpec(trial, 11, levels, cases)
+
+
+@functools.cache
+def _ideal_trial(trial: int):
+    """One run of ``_ideal_spec(trial)``, shared by the tests that compare a fresh run against it."""
+    return run_trial(_ideal_spec(trial))
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +168,7 @@ def test_bootstrap_interval_resamples_trials_and_brackets_the_p95() -> None:
 
 
 def test_a_trial_is_reproducible_and_ours_compensates() -> None:
-    a, b = run_trial(_ideal_spec(3)), run_trial(_ideal_spec(3))
+    a, b = _ideal_trial(3), run_trial(_ideal_spec(3))
     assert [r.as_dict() for r in a.rows] == [r.as_dict() for r in b.rows]
     ours = [r for r in a.rows if r.method == "ours"][0]
     assert ours.failure is None and ours.hole_error_mm < 0.03  # measured 0.004-0.01 mm, ideal station
@@ -265,10 +272,10 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
     distributed = pytest.importorskip("distributed")
     from app.study.executors import open_executor, run_all
 
-    spec = _ideal_spec(1)
+    spec = _ideal_spec(3)
     with distributed.LocalCluster(n_workers=1, processes=True, threads_per_worker=1, dashboard_address=None) as cl:
         with open_executor(scheduler=cl.scheduler_address) as (executor, where):
             assert "dask" in where
             [remote] = run_all(executor, [spec], quiet=True)
-    local = run_trial(spec)
+    local = _ideal_trial(3)
     assert [r.as_dict() for r in remote.rows] == [r.as_dict() for r in local.rows]

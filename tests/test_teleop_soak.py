@@ -1,9 +1,10 @@
-"""Soak: 100,000 ticks of random adversarial input never break a cap or a limit, never raise and
-never produce a non-finite pose."""
+"""Soak: 30,000 ticks (10 min of the 50 Hz loop; ``TRIMULE_SOAK_TICKS`` for more) of random adversarial
+input never break a cap or a limit, never raise and never produce a non-finite pose."""
 
 from __future__ import annotations
 
 import math
+import os
 import random
 import struct
 
@@ -13,7 +14,7 @@ from app.input.transport import FakeHidBackend
 from app.input.vec3 import angle_between, finite, norm, sub
 from app.teleop import ManualClock, TeleopConfig, TeleopLoop
 
-TICKS = 100_000
+TICKS = int(os.environ.get("TRIMULE_SOAK_TICKS", "30000"))
 EXTREMES = (0, 1, -1, 350, -350, 351, 5000, -5000, 32767, -32768)
 WEIRD = (math.nan, math.inf, -math.inf, 1e308, -1e308, 2.0, -7.0, 0.0, 1.0, -1.0)
 

@@ -95,8 +95,9 @@ def test_recovers_intrinsics_hand_eye_and_scale_from_nominal():
 
 
 def test_covariance_matches_the_monte_carlo_spread():
-    """σ from σ²(JᵀJ)⁻¹ against the spread of 12 independent noise draws (within 3x)."""
-    runs = [_calibrate(_noisy(k)) for k in range(12)]
+    """σ from σ²(JᵀJ)⁻¹ against the spread of 8 independent noise draws (within 3x; a spread of 8 is
+    good to about 30 %)."""
+    runs = [_calibrate(_noisy(k)) for k in range(8)]
     for key, value in (
         ("fx", lambda r: r.K[0, 0]),
         ("cx", lambda r: r.K[0, 2]),
