@@ -243,8 +243,8 @@ def _problem(views: Sequence[TargetView]) -> _Problem:
                 f"view {v.name}: image_points (n, 2) and object_points (n, 3) must match, "
                 f"got {img.shape} and {obj.shape}"
             )
-        if img.shape[0] < 6:
-            raise InputError(f"view {v.name}: {img.shape[0]} points, need >= 6")
+        if img.shape[0] < 4:  # a homography (calibrateCamera's start) and solvePnP need 4
+            raise InputError(f"view {v.name}: {img.shape[0]} points, need >= 4")
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"view {v.name}: T_B_E must be a finite (4, 4) pose, got shape {T.shape}")
         if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):

@@ -5,7 +5,8 @@
 * ``chessboard``: the classic ``cv2.findChessboardCorners`` and, when it fails, the sector-based
   ``cv2.findChessboardCornersSB``; both refined by ``cv2.cornerSubPix``, in the board's own order.
 * ``charuco``: ``cv2.aruco.CharucoDetector``; a partly visible board is measured with the corners
-  it shows (ids say which), as long as at least `MIN_CHARUCO_CORNERS` are found.
+  it shows (ids say which), as long as at least `MIN_CHARUCO_CORNERS` are found and they do not
+  lie on one line (what ``cv2.solvePnP`` and OpenCV's ChArUco pose estimate accept).
 
 Image points are as imaged (distorted pixels, integer coordinates at pixel centres). Views that
 cannot be measured raise `RefusedView` (a `vision.exceptions.DetectionError`) with a reason.
@@ -22,9 +23,12 @@ from vision.camera import CameraModel
 from vision.detect import detect_marker, to_grey
 from vision.exceptions import RefusedView
 from vision.targets.circles import detect_circle_grid
-from vision.targets.spec import TargetSpec
+from vision.targets.spec import TargetSpec, object_points
 
-MIN_CHARUCO_CORNERS = 6
+# OpenCV's ChArUco pose (``estimatePoseCharucoBoard``) takes 4 corners not on one line; a public
+# eye-to-hand set (robot_cal_tools test_set_charuco, view 2) has a board 4 corners of which show,
+# fitted by solvePnP at 0.41 px like its other views: refusing it lost a view OpenCV measures.
+MIN_CHARUCO_CORNERS = 4
 
 
 @dataclass(frozen=True)
@@ -171,5 +175,16 @@ def _detect_charuco(grey: np.ndarray, spec: TargetSpec, size: tuple[int, int]) -
             f"{n} ChArUco corners from {n_markers} markers (need >= {MIN_CHARUCO_CORNERS}); wrong board or cut off?",
         )
     ids = ids.reshape(-1).astype(int)
+    if _collinear(spec, ids):
+        raise RefusedView("partial", f"{n} ChArUco corners from {n_markers} markers all on one board line; cut off?")
     order = np.argsort(ids)
     return TargetDetection(spec.kind, _frozen(corners.reshape(-1, 2)[order].astype(float)), _frozen(ids[order]), size)
+
+
+def _collinear(spec: TargetSpec, ids: np.ndarray) -> bool:
+    """True when the corners ``ids`` lie on one row, column or other line of the board (a pose
+    from them is undetermined): the board points' second singular value about their centroid
+    below a thousandth of a square."""
+    ab = object_points(spec)[ids, :2]
+    s = np.linalg.svd(ab - ab.mean(axis=0), compute_uv=False)
+    return bool(len(s) < 2 or s[1] < 1e-3 * float(spec.square_m or spec.spacing_m))
