@@ -83,8 +83,9 @@ def test_the_two_boards_of_one_cell_give_one_x(calibrated) -> None:
 
 def test_zipper_chessboard_is_found_by_the_classic_fallback_quickly() -> None:
     """A 28 x 17 board whose square edges carry demosaicing zipper artefacts: the sector-based
-    detector misses it (and took 1–52 s to fail); the classic detector finds all 476 corners,
-    refined as the classic detector + cornerSubPix refine them, well under the old cost."""
+    detector, tried first, misses it (it took 1–52 s to fail at full size; on its 800-px copy it is
+    given 0.5 s); the classic detector then finds all 476 corners, refined as the classic detector +
+    cornerSubPix refine them."""
     grey = cv2.imread(str(ZIPPER), cv2.IMREAD_GRAYSCALE)
     spec = TargetSpec.from_json({"kind": "chessboard", "cols": 28, "rows": 17, "spacing": 20}, 1e-3)
     t0 = time.perf_counter()

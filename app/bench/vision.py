@@ -7,6 +7,7 @@ import math
 import statistics
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -71,7 +72,9 @@ def bench_vision(quick: bool) -> dict[str, float]:
       baseline ALONE (`vision.pose.stock_baseline` without ``assist``: default SimpleBlobDetector
       + solvePnP); a frame where the blob count is not the marker's is its failure;
     * ``capture_to_compensation_ms``: capture → measured datum → best fit M → compensated path, on
-      the first frame ours measures.
+      the first frame ours measures;
+    * ``real_*_detect_ms`` (median) and ``_max_ms``: `detect_target` on real 2-MP photos from
+      tests/data (`bench_real_detection`).
     """
     from app.station.calibration import T_E_C_DESIGN
     from vision.pose import stock_baseline
@@ -100,4 +103,60 @@ def bench_vision(quick: bool) -> dict[str, float]:
 
         out["capture_to_compensation_ms"] = round(_timed_over_frames(to_path, [capture], 20 if quick else 100)[0], 3)
         break
+    out.update(bench_real_detection(quick))
+    return out
+
+
+TEST_DATA = Path(__file__).resolve().parents[2] / "tests" / "data"
+
+
+def _real_photos() -> list[tuple[str, np.ndarray, dict]]:
+    """(figure name, grey photo, target JSON) of the real 2-MP photos kept in tests/data:
+
+    * ``real_chessboard_2mp``: RWHE-Calib kuka_1 photo 05 (28 x 17 board with demosaicing zipper
+      edges, where the sector-based detector fails slowly), its board crop put back at its place
+      in the 1928 x 1208 frame (columns 936–1908, rows 316–952, per its README), the rest grey;
+    * ``real_acircles_2mp``: Open3DV's pos0.png, 1920 x 1200, 7 x 11 asymmetric circle grid.
+    """
+    import json
+
+    import cv2
+
+    photos = []
+    crop = cv2.imread(str(TEST_DATA / "rwhe_kuka1_zipper" / "kuka1_05_board.png"), cv2.IMREAD_GRAYSCALE)
+    if crop is not None:
+        frame = np.full((1208, 1928), 128, np.uint8)
+        frame[316 : 316 + crop.shape[0], 936 : 936 + crop.shape[1]] = crop
+        photos.append(("real_chessboard_2mp", frame, {"kind": "chessboard", "cols": 28, "rows": 17, "spacing": 20}))
+    folder = TEST_DATA / "xema_acircles_real"
+    if (folder / "dataset.json").exists():
+        doc = json.loads((folder / "dataset.json").read_text())
+        photos.append(("real_acircles_2mp", cv2.imread(str(folder / "pos0.png"), cv2.IMREAD_GRAYSCALE), doc["target"]))
+    return photos
+
+
+def bench_real_detection(quick: bool) -> dict[str, float]:
+    """Per-image `detect_target` wall time (ms, median and max over repetitions) on each real
+    photo of `_real_photos`, each repetition started with no detector running behind it, and its
+    pixel count (MP). A photo whose target is not found reports ``_failed`` 1."""
+    from vision.targets import TargetSpec, detect_target
+    from vision.targets.detection import wait_for_background_detection
+
+    out: dict[str, float] = {}
+    for name, grey, target in _real_photos():
+        spec = TargetSpec.from_json(target, 1e-3)
+        times, failed = [], 0.0
+        for _ in range(3 if quick else 10):
+            wait_for_background_detection()
+            t0 = time.perf_counter()
+            try:
+                detect_target(grey, spec)
+            except RefusedView:
+                failed = 1.0
+            times.append((time.perf_counter() - t0) * 1e3)
+        out[f"{name}_megapixels"] = round(grey.size / 1e6, 2)
+        out[f"{name}_detect_ms"] = round(statistics.median(times), 1)
+        out[f"{name}_detect_max_ms"] = round(max(times), 1)
+        out[f"{name}_failed"] = failed
+    wait_for_background_detection()
     return out

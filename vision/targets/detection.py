@@ -2,8 +2,9 @@
 
 * ``trimule-marker``: `vision.detect.detect_marker` (unchanged; this is only an adapter).
 * ``acircles``, ``circles``: `vision.targets.circles` (local thresholds, grey centroids).
-* ``chessboard``: the classic ``cv2.findChessboardCorners`` and, when it fails, the sector-based
-  ``cv2.findChessboardCornersSB``; both refined by ``cv2.cornerSubPix``, in the board's own order.
+* ``chessboard``: the sector-based ``cv2.findChessboardCornersSB`` and, when it fails (or has not
+  answered within `SB_BUDGET_S`), the classic ``cv2.findChessboardCorners``; both refined by
+  ``cv2.cornerSubPix``, in the board's own order.
 * ``charuco``: ``cv2.aruco.CharucoDetector``; a partly visible board is measured with the corners
   it shows (ids say which), as long as at least `MIN_CHARUCO_CORNERS` are found and they do not
   lie on one line (what ``cv2.solvePnP`` and OpenCV's ChArUco pose estimate accept).
@@ -14,6 +15,9 @@ cannot be measured raise `RefusedView` (a `vision.exceptions.DetectionError`) wi
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 
 import cv2
@@ -85,37 +89,97 @@ SB_MAX_SIDE = 800
 """The sector-based detector runs on the image scaled down to this longer side (px); the corners
 are then refined on the full image (`_refine_corners`)."""
 
+SB_BUDGET_S = 0.5
+"""Wall time (s) the sector-based detector is given before the classic detector is run beside it."""
+
+
+class _SectorWorker:
+    """The one thread ``findChessboardCornersSB`` runs on; ``start`` returns None while an earlier
+    call that ran over its budget is still running there (so at most one SB call ever runs behind
+    the caller's back: a batch of slow-failing photos cannot pile them up on a 2-core machine)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None
+
+    def start(self, small: np.ndarray, size: tuple[int, int]) -> Future | None:
+        with self._lock:
+            if self._pending is not None and not self._pending.done():
+                return None
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chessboard-sb")
+            flags = cv2.CALIB_CB_NORMALIZE_IMAGE  # EXHAUSTIVE trebles the cost of a failure, found no more
+            self._pending = self._pool.submit(cv2.findChessboardCornersSB, small, size, flags=flags)
+            return self._pending
+
+    def wait_idle(self) -> None:
+        """Block until no SB call runs behind the caller (a benchmark times each image alone)."""
+        with self._lock:
+            pending = self._pending
+        if pending is not None:
+            pending.result()
+
+
+_SECTOR = _SectorWorker()
+
+
+def wait_for_background_detection() -> None:
+    """Block until no sector-based chessboard search that ran over `SB_BUDGET_S` is still running
+    (a benchmark times each image alone; a caller about to exit need not)."""
+    _SECTOR.wait_idle()
+
 
 def _detect_chessboard(grey: np.ndarray, cols: int, rows: int) -> np.ndarray:
     """(cols · rows, 2) inner corners as imaged, refined by ``cornerSubPix`` on the full image, in
-    the board's own order: the classic ``findChessboardCorners`` and the sector-based
-    ``findChessboardCornersSB``, each tried when the other fails (raises `RefusedView` when neither
-    finds the board).
+    the board's own order (raises `RefusedView` when no detector finds the board).
 
-    The classic detector runs first because it is the one with a bounded cost: on a public 28 x 17
-    set whose square edges carry demosaicing zipper artefacts it found 30 of 30 photos in ~0.1 s
-    each, while SB found 4 and took 1–50 s to fail (at full size or scaled, with or without
-    ``CALIB_CB_EXHAUSTIVE``), far over the 1 s a 2-MP photo may cost. SB (on a copy scaled to
-    `SB_MAX_SIDE`) then catches what the classic detector's quick check refuses (blur, low contrast).
+    The sector-based ``findChessboardCornersSB`` first (on a copy scaled to `SB_MAX_SIDE`), then,
+    on its failure, the classic ``findChessboardCorners``; both refined by ``cornerSubPix``.
+
+    SB's cost is unbounded where it fails: measured on public real sets, one CPU, scaled to
+    800 px (320–800 px alike), failures took up to 1.1 s (RWHE-Calib kuka_1, a 28 x 17 board with
+    demosaicing zipper edges: SB finds 24 of 30), 2.8 s (kuka_2 at 320–360 px) and 1.1 s (a
+    1280 x 960 11 x 8 board), while the classic detector found every one of those photos in
+    0.1–0.3 s. So SB (which OpenCV lets nobody interrupt; cv2 releases the GIL) runs on a worker
+    thread: when it has not answered within `SB_BUDGET_S`, the classic detector runs meanwhile on
+    the caller's thread and its board is taken if found; only when the classic detector fails too
+    is SB waited for. Either start converges under ``cornerSubPix`` to the same corners (measured
+    on kuka_2 and the 11 x 8 set: 0.0001–0.002 px apart, one photo 0.12 px), so which detector
+    answered first does not change the measurement beyond that.
     """
     h, w = grey.shape
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
-    found, corners = cv2.findChessboardCorners(grey, (cols, rows), flags=flags)
-    if found:
-        return _canonical_order(grey, _refine_corners(grey, corners.reshape(-1, 2).astype(float), cols), cols, rows)
     scale = min(1.0, SB_MAX_SIDE / max(h, w))
     small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    sb_flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
-    if scale == 1.0:
-        sb_flags |= cv2.CALIB_CB_ACCURACY
-    found, corners = cv2.findChessboardCornersSB(small, (cols, rows), flags=sb_flags)
-    if found:
+
+    def sb_corners(found: bool, corners: np.ndarray | None) -> np.ndarray | None:
+        if not found or corners is None:
+            return None
         # pixel centres: x_full + 0.5 = (x_small + 0.5) / scale under INTER_AREA
         c = (corners.reshape(-1, 2).astype(float) + 0.5) / scale - 0.5
         return _canonical_order(grey, _refine_corners(grey, c, cols), cols, rows)
+
+    job = _SECTOR.start(small, (cols, rows))
+    if job is not None:
+        try:
+            found = sb_corners(*job.result(timeout=SB_BUDGET_S))
+        except FutureTimeout:
+            found = None
+        else:
+            if found is not None:
+                return found
+            job = None  # SB answered: no board
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    ok, corners = cv2.findChessboardCorners(grey, (cols, rows), flags=flags)
+    if ok:
+        return _canonical_order(grey, _refine_corners(grey, corners.reshape(-1, 2).astype(float), cols), cols, rows)
+    if job is not None:  # SB still running: the classic detector failed too, so SB has the last word
+        found = sb_corners(*job.result())
+        if found is not None:
+            return found
     raise RefusedView(
         "not_identified",
-        f"no {cols} x {rows} inner-corner chessboard by findChessboardCorners nor findChessboardCornersSB "
+        f"no {cols} x {rows} inner-corner chessboard by findChessboardCornersSB nor findChessboardCorners "
         "(cut by the frame, occluded or another target?)",
     )
 
