@@ -387,8 +387,17 @@ def _joint(views: list[ViewMeasurement], camera: CameraModel, kind: str):
     if len(tv) != len(views):
         return None
     # Real robots: when the chain adds error the images do not have, K comes from the images.
+    # OpenCV's own lens model (k1, k2, p1, p2, k3, calibrateCamera's default): K from the images is
+    # then calibrateCamera's, and its 1-σ, which decides whether the images fix K, is the one a user
+    # checks. With k3 held at 0 (the station's model) fx on RWHE-Calib kuka_2 landed 3.1 σ from
+    # calibrateCamera's (1056.17 vs 1056.45 ± 0.09 px).
     return selfcal.calibrate_eye_in_hand(
-        tv, camera.K, np.asarray(camera.dist), (camera.width, camera.height), max_chain_variance_ratio=1.5
+        tv,
+        camera.K,
+        np.asarray(camera.dist),
+        (camera.width, camera.height),
+        dist_model="k1k2p1p2k3",
+        max_chain_variance_ratio=1.5,
     )
 
 
