@@ -150,9 +150,12 @@ def test_bad_input_named():
     v = make_views(n=6)
     with pytest.raises(InputError, match="dist_model"):
         _calibrate(v, dist_model="fisheye")
-    broken = [TargetView("a", v[0].image_points[:5], v[0].object_points[:5], v[0].T_B_E)] + v[1:]
-    with pytest.raises(InputError, match="view a: 5 points"):
+    broken = [TargetView("a", v[0].image_points[:3], v[0].object_points[:3], v[0].T_B_E)] + v[1:]
+    with pytest.raises(InputError, match="view a: 3 points, need >= 4"):
         _calibrate(broken)
+    row = [TargetView("a", v[0].image_points[:5], v[0].object_points[:5], v[0].T_B_E)] + v[1:]
+    with pytest.raises(InputError, match="view a: 5 points all on one line"):
+        _calibrate(row)
     with pytest.raises(DegenerateCalibration, match="usable views"):
         _calibrate(v[:4])
 

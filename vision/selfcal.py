@@ -245,6 +245,9 @@ def _problem(views: Sequence[TargetView]) -> _Problem:
             )
         if img.shape[0] < 4:  # a homography (calibrateCamera's start) and solvePnP need 4
             raise InputError(f"view {v.name}: {img.shape[0]} points, need >= 4")
+        spread = np.linalg.svd(obj[:, :2] - obj[:, :2].mean(axis=0), compute_uv=False)
+        if spread[1] <= 1e-6 * spread[0]:  # on one line: no homography, no pose
+            raise InputError(f"view {v.name}: {img.shape[0]} points all on one line of the target")
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"view {v.name}: T_B_E must be a finite (4, 4) pose, got shape {T.shape}")
         if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):
