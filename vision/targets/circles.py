@@ -166,8 +166,10 @@ def _detect(grey: np.ndarray, spec: TargetSpec) -> tuple[np.ndarray, np.ndarray]
     h, w = g.shape
     n = spec.cols * spec.rows
     most, cut = 0, False
+    kept: list[np.ndarray] = []
     for block in block_sizes((h, w)):
         ell, cut_here = _blobs(g, block)
+        kept.append(ell)
         order = _grid_order(ell, (h, w), spec) if len(ell) >= n else None
         if order is None and len(ell) > n:
             # Clutter: keep the blobs that sit on paper as bright as the board's (the n-th
@@ -192,6 +194,9 @@ def _detect(grey: np.ndarray, spec: TargetSpec) -> tuple[np.ndarray, np.ndarray]
         if gap.min() < 0.0:
             raise RefusedView("too_oblique", f"circle edges overlap ({gap.min():.1f} px apart); view more square-on")
         return centres, ell
+    salvaged = _opencv_grid(g, spec, kept)
+    if salvaged is not None:
+        return salvaged
     if most == 0:
         raise RefusedView("no_marker", f"no {spec.polarity} circles found")
     if cut:
@@ -203,3 +208,45 @@ def _detect(grey: np.ndarray, spec: TargetSpec) -> tuple[np.ndarray, np.ndarray]
         f"{most} circle-like blobs, but no {spec.cols} x {spec.rows} {spec.kind} grid among them "
         "(another target, occluded or the wrong polarity?)",
     )
+
+
+MIN_OWN_FRACTION = 0.8
+"""`_opencv_grid` keeps OpenCV's grid only when at least this share of its points are our ellipses."""
+
+
+def _opencv_grid(g: np.ndarray, spec: TargetSpec, kept: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Plain ``cv2.findCirclesGrid`` (OpenCV's default blob detector) when our candidates miss
+    the grid: a circle cut by the image border, or one printed larger (robot_cal_tools' 10 x 10
+    board marks its origin with a dot of twice the diameter; in its view 2 that dot touches the
+    border, our ellipse test drops it, and the view was refused while OpenCV measures it at
+    0.65 px like the set's others). Points that are our ellipses get our grey centroids; the
+    others (at most 1 − `MIN_OWN_FRACTION`) keep OpenCV's blob centre, with a stand-in circle of
+    the median size for the pose's eccentricity correction. None when OpenCV finds no grid."""
+    flag = cv2.CALIB_CB_ASYMMETRIC_GRID if spec.kind == "acircles" else cv2.CALIB_CB_SYMMETRIC_GRID
+    found, centres = cv2.findCirclesGrid(g, (spec.cols, spec.rows), flags=flag)
+    if not found:
+        return None
+    grid = centres.reshape(-1, 2).astype(float)
+    best: tuple[np.ndarray, np.ndarray] | None = None
+    for ell in kept:
+        if len(ell) == 0:
+            continue
+        d = np.linalg.norm(grid[:, None, :] - ell[None, :, :2], axis=2)
+        near = np.argmin(d, axis=1)
+        own = d[np.arange(len(grid)), near] <= 0.5 * ell[near, 3]
+        if own.sum() < MIN_OWN_FRACTION * len(grid) or len(set(near[own].tolist())) != int(own.sum()):
+            continue
+        if best is None or own.sum() > best[0].sum():
+            best = (own, ell[near])
+    if best is None:
+        return None
+    own, ell = best
+    ell = ell.copy()
+    a, b = float(np.median(ell[own, 2])), float(np.median(ell[own, 3]))
+    ell[~own] = np.column_stack([grid[~own], np.full((int((~own).sum()), 3), [a, b, 0.0])])
+    centres_out = grid.copy()
+    c, spread, gap = _grey_centroids(g, ell[own], ROI_GROW_PX)
+    if not np.all(np.isfinite(spread)) or gap.min() < 0.0:
+        return None
+    centres_out[own] = c
+    return centres_out, ell
