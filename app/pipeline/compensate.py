@@ -31,6 +31,8 @@ from app.dataset.folder import replace_folder
 from app.pipeline.datum import DatumMeasurement
 from app.pipeline.job import Job, load_job, station_job
 from app.pipeline.measure import load_measurement
+from robot.identification.compensate import compensated_joints
+from robot.identification.model import IdentificationModel
 from robot.kinematics import JointState, TriMule
 from vision.compensation import BestFit, fit_datums
 from vision.exceptions import InputError
@@ -85,6 +87,28 @@ def theoretical_trajectory(station: int) -> tuple[list[str], np.ndarray]:
 def compensated_trajectory(station: int, M: np.ndarray) -> np.ndarray:
     """Paper eq. 8, ξ_ℜk = M · ξ_ℜ'k: the nominal path moved by M, (K, 4, 4) ``T_B_E`` poses."""
     return np.asarray(M) @ theoretical_trajectory(station)[1]
+
+
+def through_identified_robot(
+    path_B: np.ndarray, delta: np.ndarray, model: IdentificationModel | None = None
+) -> tuple[np.ndarray, list[JointState]]:
+    """The compensated path through an identified robot model (``robot_calibration.json``'s
+    parameter errors ``delta``, m and rad, `robot.identification.model.PARAMETERS` order).
+
+    For every pose of ``path_B`` (K, 4, 4, the tool tip and axis wanted in B, e.g. ``M @ nominal``)
+    the joint targets that make the IDENTIFIED robot put its tool there
+    (`robot.identification.compensate.compensated_joints`, wrist kept continuous), and what a
+    Cartesian controller that knows only the nominal model must be sent for them: their nominal
+    FK, (K, 4, 4) ``T_B_E`` (its nominal IK gives back the same joints). Raises UnreachableError."""
+    model = model or IdentificationModel()
+    delta = np.asarray(delta, dtype=float)
+    commanded, joints, C = [], [], None
+    for T in np.asarray(path_B, dtype=float):
+        target = compensated_joints(model, delta, T[:3, 3], T[:3, 2], C_previous=C)
+        C = target.joints.C
+        joints.append(target.joints)
+        commanded.append(model.nominal.tool_pose(target.joints))
+    return np.array(commanded), joints
 
 
 def joints_along(path_B: np.ndarray, robot: TriMule | None = None) -> list[JointState]:

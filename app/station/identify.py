@@ -38,7 +38,6 @@ from app.station.planning import (
 from app.system.files import write_json_atomic
 from app.teleop.config import TeleopConfig
 from robot.errors import UnreachableError
-from robot.identification.compensate import compensated_joints
 from robot.identification.estimate import (
     INTRINSIC_NAMES,
     Camera,
@@ -65,7 +64,7 @@ from vision.pose import measure_marker
 
 if TYPE_CHECKING:
     from app.station.scenario import Scenario
-    from app.station.station import SimStation
+    from app.station.station import GroundTruth, SimStation
 
 MAX_VIEWS = 40
 """At most this many identification images per station (the issue's budget)."""
@@ -496,21 +495,24 @@ class RobotCalibrationRun:
 
 
 def _hole_errors(
-    model: IdentificationModel, result: IdentificationResult, errors: CellErrors, T_T_Btrue: np.ndarray, station: int
+    result: IdentificationResult, truth: GroundTruth, station: int, model: IdentificationModel
 ) -> tuple[float, float]:
-    """Worst in-plane error (mm) and normality (deg) of the drill waypoints when the compensated
-    joints (through ``result``) are executed by the true robot (geometry only, no repeatability)."""
-    worst_mm, worst_deg, C = 0.0, 0.0, None
-    for waypoint in drilling_trajectory(station):
-        if waypoint.kind != "drill":
-            continue
-        goal = result.T_B_T[0] @ waypoint.T_T_E
-        target = compensated_joints(model, result.delta, goal[:3, 3], goal[:3, 2], C_previous=C)
-        C = target.joints.C
-        T_T_E = T_T_Btrue @ errors.robot.tool_pose(target.joints.actuated, seed=target.joints)
-        worst_mm = max(worst_mm, float(np.max(np.abs(T_T_E[:2, 3] - waypoint.T_T_E[:2, 3]))) * 1e3)
-        worst_deg = max(worst_deg, math.degrees(math.acos(min(1.0, float(T_T_E[2, 2])))))
-    return worst_mm, worst_deg
+    """Worst-axis hole error (mm, axes of B) and normality (deg) when the station's drilling path is
+    compensated through ``result`` and executed by the TRUE robot under the drilling load
+    (`app.station.scoring.score_path`: compliance under the head's weight and the thrust, backlash
+    from the last measuring view, thermal drift to the drilling time, repeatability, encoders).
+
+    The path: M, the best fit of both identified datum poses onto the job's (`fit_to_job`), moves
+    the nominal path; the joint targets come through the identified model
+    (`through_identified_robot`; the nominal robot when ``result.delta`` is zero)."""
+    from app.pipeline.compensate import fit_to_job, theoretical_trajectory, through_identified_robot
+    from app.pipeline.job import station_job
+    from app.station.scoring import score_path
+
+    M = fit_to_job(station_job(station), list(enumerate(result.T_B_T)), DEFAULT_LAYOUT.points_3d).M
+    commanded, _ = through_identified_robot(M @ theoretical_trajectory(station)[1], result.delta, model)
+    score = score_path(station, commanded, truth)
+    return max(max(h.after_mm) for h in score.holes), score.orientation_after_deg
 
 
 def calibrate_robot_in_station(
@@ -529,7 +531,7 @@ def calibrate_robot_in_station(
     """
     from app.station.calibration import T_E_C_DESIGN, collect_and_solve
     from app.station.calibration import plan_views as calibration_views
-    from app.station.station import SimStation, marker_poses_W
+    from app.station.station import SimStation
 
     levels = uncalibrated_levels() if levels is None else levels
     errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
@@ -579,10 +581,8 @@ def calibrate_robot_in_station(
 
     hole: dict[str, float] = {}
     normal: dict[str, float] = {}
-    if errors is not None and errors.robot is not None:
-        T_T_Btrue = np.linalg.inv(marker_poses_W()[(station, 0)]) @ truth.T_W_B_true
-        for name, fit in (("identified", result), ("without_identification", without)):
-            hole[name], normal[name] = _hole_errors(model, fit, errors, T_T_Btrue, station)
+    for name, fit in (("identified", result), ("without_identification", without)):
+        hole[name], normal[name] = _hole_errors(fit, truth, station, model)
 
     held_out = []
     for label, fit in (("identified", result), ("without_identification", without)):
@@ -677,7 +677,7 @@ def transfer_to_station(
     `TRANSFER_VIEWS` images with the robot held at the identified parameters, and with the
     nominal robot; the holes are scored from the simulator's truth (same robot, that station's D).
     Also the full identification at that station from the same images, for reference."""
-    from app.station.station import SimStation, marker_poses_W
+    from app.station.station import SimStation
 
     with SimStation(station, seed=seed, errors=errors) as sim:
         datums, locate = locate_datums(sim, station, identified.X, camera, layout=layout)
@@ -692,10 +692,9 @@ def transfer_to_station(
         "transferred": identify(model, views, (), identified.X, datums, cam, delta0=identified.delta, f_scale_px=0.1),
         "nominal": identify(model, views, (), identified.X, datums, cam, f_scale_px=0.1),
     }
-    T_T_Btrue = np.linalg.inv(marker_poses_W()[(station, 0)]) @ truth.T_W_B_true
     out: dict[str, Any] = {"station": station, "images": len(locate) + len(plan.chosen), "methods": {}}
     for name, fit in fits.items():
-        hole, normal = _hole_errors(model, fit, errors, T_T_Btrue, station)
+        hole, normal = _hole_errors(fit, truth, station, model)
         out["methods"][name] = {"hole_error_mm": hole, "normality_deg": normal, "rms_px": fit.rms_px}
         progress(
             f"  held-out station {station} ({out['images']} images), {name}: worst axis {hole:.4f} mm, "

@@ -64,13 +64,25 @@ def score_case(station: int, M: np.ndarray, truth: GroundTruth) -> CaseScore:
     Position error: executed minus intended hole point, in B's axes, absolute, per axis. Orientation:
     the angle between the plate normal and the executed drilling axis (worst hole).
     """
+    return score_path(station, compensated_trajectory(station, M), truth)
+
+
+def score_path(station: int, path_B: np.ndarray, truth: GroundTruth) -> CaseScore:
+    """`score_case` for any compensated path: ``path_B`` (K, 4, 4) the commanded ``T_B_E`` of every
+    pose of the station's drilling path (`theoretical_trajectory` order), e.g. the joint targets
+    through an identified robot model sent as their nominal-FK poses
+    (`app.pipeline.compensate.through_identified_robot`). Its drill poses run through the true
+    robot (execution key 1; key 0 is the uncompensated path's)."""
     labels, theory_B = theoretical_trajectory(station)
+    path_B = np.asarray(path_B, dtype=float)
+    if path_B.shape != theory_B.shape:
+        raise ValueError(f"score_path: path of shape {path_B.shape}, the station's has {theory_B.shape}")
     drill = [i for i, label in enumerate(labels) if label.endswith("drill")]
     intended_W = np.array([T_W_P @ T_P_datum(station) @ w.T_T_E for w in drilling_trajectory(station)])[drill]
     R_B_W = np.asarray(truth.T_W_B_nominal)[:3, :3].T
     normal_W = T_W_P[:3, 2]
     errors, orientation = [], []
-    for key, path in enumerate((theory_B[drill], compensated_trajectory(station, M)[drill])):
+    for key, path in enumerate((theory_B[drill], path_B[drill])):
         executed = executed_in_world(path, truth, key)
         errors.append(np.abs((executed[:, :3, 3] - intended_W[:, :3, 3]) @ R_B_W.T) * 1e3)
         orientation.append(max(math.degrees(_angle(T[:3, 2], normal_W)) for T in executed))
