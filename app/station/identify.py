@@ -18,10 +18,10 @@ import datetime as _dt
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -453,6 +453,122 @@ def locate_datums(
     return (poses[0], poses[1]), tuple(views)
 
 
+class PosingCell(Protocol):
+    """What the identification needs of a cell: the controller's nominal kinematics, joint moves,
+    captures (a `SimStation`, or the study's truth-free `app.study.cell.Controller`)."""
+
+    @property
+    def robot(self) -> TriMule: ...
+
+    def set_joints(self, joints: JointState) -> None: ...
+
+    def capture(self) -> Any: ...
+
+
+@dataclass(frozen=True)
+class StationIdentificationViews:
+    """The measured identification images of one station, ready for `fit_identification`.
+
+    Attributes:
+        station: the station index.
+        views: the locating views, then the D-optimal tour's accepted views (joints and pixels).
+        datums_B: both datums' poses in B located from the locating views (4x4, m), the fit's start.
+        identifiable: the robot parameters the QR reduction keeps for the candidate set.
+        images: images taken (locating + tour, refused ones included).
+        refused: (candidate index, reason) of the tour images the detector refused.
+        robot_seconds: robot time of the locating moves and the tour at the speed caps, s.
+        planning_seconds, detection_seconds: compute time of the plan and of detection + PnP, s.
+    """
+
+    station: int
+    views: tuple[View, ...]
+    datums_B: tuple[np.ndarray, np.ndarray]
+    identifiable: tuple[str, ...]
+    images: int
+    refused: tuple[tuple[int, str], ...]
+    robot_seconds: float
+    planning_seconds: float
+    detection_seconds: float
+
+
+def capture_identification_views(
+    cell: PosingCell,
+    station: int,
+    X0: np.ndarray,
+    camera: CameraModel,
+    *,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    count: int = MAX_VIEWS,
+    model: IdentificationModel | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> StationIdentificationViews:
+    """Locate both datums (one view each), plan ``count - 2`` D-optimal views around them, visit,
+    capture and measure each (`locate_datums`, `plan_identification`, `observe_station`).
+
+    Args:
+        cell: the parked cell (its carriage at ``station``).
+        X0, camera, layout: the current calibration (hand-eye, self-calibrated intrinsics, the
+            marker at its calibrated print scale).
+
+    Raises:
+        StationError: a datum is not found, or no tour view of one is accepted.
+    """
+    model = model or IdentificationModel()
+    datums, locate = locate_datums(cell, station, X0, camera, layout=layout)  # type: ignore[arg-type]
+    plan = plan_identification(
+        station, X0, count=count - len(locate), camera=camera, layout=layout, datums_B=datums, model=model
+    )
+    if progress:
+        progress(
+            f"pose set: {len(plan.chosen)} of {len(plan.candidates)} candidates, "
+            f"{len(plan.reduction.identifiable)} identifiable parameters, robot {plan.robot_seconds:.0f} s"
+        )
+    observed = observe_station(cell, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)  # type: ignore[arg-type]
+    locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
+    tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
+    return StationIdentificationViews(
+        station=station,
+        views=tuple(locate) + tuple(observed.views),
+        datums_B=datums,
+        identifiable=tuple(plan.reduction.identifiable),
+        images=len(locate) + len(plan.chosen),
+        refused=observed.refused,
+        robot_seconds=robot_seconds(locate_poses + tour),
+        planning_seconds=plan.planning_seconds,
+        detection_seconds=observed.seconds,
+    )
+
+
+def identification_prior() -> np.ndarray:
+    """(n,) prior σ of every parameter error (`PRIOR_LENGTH_M`, `PRIOR_ANGLE_RAD`), m and rad."""
+    return np.array([PRIOR_LENGTH_M if p.kind == "length" else PRIOR_ANGLE_RAD for p in PARAMETERS])
+
+
+def fit_identification(
+    views: Sequence[View],
+    identifiable: Sequence[str],
+    X0: np.ndarray,
+    datums_B: Sequence[np.ndarray],
+    camera: CameraModel,
+    *,
+    model: IdentificationModel | None = None,
+) -> IdentificationResult:
+    """The joint estimate as ``trimule calibrate --robot`` runs it: the identifiable robot
+    parameters (MAP, prior `identification_prior`), X, both datum poses and the intrinsics refined
+    on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the outlier loop."""
+    return identify(
+        model or IdentificationModel(),
+        list(views),
+        tuple(identifiable),
+        X0,
+        list(datums_B),
+        ideal_camera_of(camera),
+        f_scale_px=0.1,
+        prior_sigma=identification_prior(),
+        estimate_intrinsics=True,
+    )
+
+
 # --------------------------------------------------------------------------- trimule calibrate --robot
 
 PRIOR_LENGTH_M = 5e-4
@@ -481,7 +597,8 @@ class RobotCalibrationRun:
 
     Attributes:
         document: the ``robot_calibration.json`` content.
-        hole_error_mm: truth-scored worst in-plane hole error of the drill waypoints, mm, per
+        hole_error_mm: truth-scored worst-axis hole error (axes of B, the study's metric; drill
+            poses executed by the true robot under the drilling load), mm, per
             method ``"identified"`` and ``"without_identification"`` (same views, X and datums
             re-fitted, nominal robot).
         normality_deg: the same for the tool axis against the plate normal, deg.
@@ -490,13 +607,16 @@ class RobotCalibrationRun:
     document: dict[str, Any]
     hole_error_mm: dict[str, float]
     normality_deg: dict[str, float]
+    hole_axes_mm: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """Per method, the worst error over the holes along each axis of B (x, y, z; z is the
+    drilling direction), mm."""
     held_out_station: dict[str, Any] | None = None
     """With ``held_out_station``: the parameters identified here used at another station (truth-scored)."""
 
 
 def _hole_errors(
     result: IdentificationResult, truth: GroundTruth, station: int, model: IdentificationModel
-) -> tuple[float, float]:
+) -> tuple[float, float, tuple[float, float, float]]:
     """Worst-axis hole error (mm, axes of B) and normality (deg) when the station's drilling path is
     compensated through ``result`` and executed by the TRUE robot under the drilling load
     (`app.station.scoring.score_path`: compliance under the head's weight and the thrust, backlash
@@ -512,7 +632,8 @@ def _hole_errors(
     M = fit_to_job(station_job(station), list(enumerate(result.T_B_T)), DEFAULT_LAYOUT.points_3d).M
     commanded, _ = through_identified_robot(M @ theoretical_trajectory(station)[1], result.delta, model)
     score = score_path(station, commanded, truth)
-    return max(max(h.after_mm) for h in score.holes), score.orientation_after_deg
+    axes = np.max(np.array([h.after_mm for h in score.holes]), axis=0)
+    return float(np.max(axes)), score.orientation_after_deg, (float(axes[0]), float(axes[1]), float(axes[2]))
 
 
 def calibrate_robot_in_station(
@@ -523,8 +644,11 @@ def calibrate_robot_in_station(
     count: int = MAX_VIEWS,
     progress: Callable[[str], None] = print,
     held_out_station: int | None = None,
+    errors: CellErrors | None = None,
 ) -> RobotCalibrationRun:
     """Self-calibrate the camera (the current routine), then identify the robot at ``station``.
+
+    ``errors``: a drawn cell to use instead of ``draw_cell_errors(levels, seed)`` (diagnostics).
 
     Images: 2 locating views plus at most ``count - 2`` D-optimal views (``count`` ≤ 40).
     ``held_out_station``: also carry the identified parameters to that station (`transfer_to_station`).
@@ -534,7 +658,8 @@ def calibrate_robot_in_station(
     from app.station.station import SimStation
 
     levels = uncalibrated_levels() if levels is None else levels
-    errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
+    if errors is None:
+        errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
     model = IdentificationModel()
     with SimStation(station, seed=seed, errors=errors) as sim:
         progress("hand-eye self-calibration (the current routine) ...")
@@ -581,8 +706,9 @@ def calibrate_robot_in_station(
 
     hole: dict[str, float] = {}
     normal: dict[str, float] = {}
+    axes: dict[str, tuple[float, float, float]] = {}
     for name, fit in (("identified", result), ("without_identification", without)):
-        hole[name], normal[name] = _hole_errors(fit, truth, station, model)
+        hole[name], normal[name], axes[name] = _hole_errors(fit, truth, station, model)
 
     held_out = []
     for label, fit in (("identified", result), ("without_identification", without)):
@@ -654,7 +780,7 @@ def calibrate_robot_in_station(
         },
         "without_identification_rms_px": without.rms_px,
     }
-    return RobotCalibrationRun(document, hole, normal, transfer)
+    return RobotCalibrationRun(document, hole, normal, transfer, axes)
 
 
 TRANSFER_VIEWS = 12
@@ -694,7 +820,7 @@ def transfer_to_station(
     }
     out: dict[str, Any] = {"station": station, "images": len(locate) + len(plan.chosen), "methods": {}}
     for name, fit in fits.items():
-        hole, normal = _hole_errors(fit, truth, station, model)
+        hole, normal, _ = _hole_errors(fit, truth, station, model)
         out["methods"][name] = {"hole_error_mm": hole, "normality_deg": normal, "rms_px": fit.rms_px}
         progress(
             f"  held-out station {station} ({out['images']} images), {name}: worst axis {hole:.4f} mm, "

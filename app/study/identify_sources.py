@@ -13,7 +13,7 @@ import argparse
 import time
 from dataclasses import replace
 
-from app.station.cell_errors import ErrorLevels
+from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors
 from app.station.identify import calibrate_robot_in_station, uncalibrated_levels
 from app.study.cell import BUDGET_GROUPS
 
@@ -28,7 +28,29 @@ def variants(levels: ErrorLevels) -> list[tuple[str, ErrorLevels]]:
             continue
         out.append((f"geometry + {name}", levels.only_group(GEOMETRY + keys)))
     out.append(("all (uncalibrated)", levels))
+    out.append(("tool set: geometry only", levels.only_group(GEOMETRY)))
+    out.append(("tool set: all (uncalibrated)", levels))
     return out
+
+
+UNSEEN = ("L_t", "zero.A")
+"""The true robot's parameters no camera on the A body can see: the tool length and the A zero
+move the tool tip and axis against the camera, which sits on the same body after them."""
+
+
+def with_tool_set(errors: CellErrors) -> CellErrors:
+    """Counterfactual (diagnosis only, never a study profile): the same cell with the true tool
+    length and A zero equal to the controller's, as tool setting and the A axis' reference would
+    give them; what is left is what the camera could reach."""
+    from app.station.true_robot import PARAMETERS, RobotErrors
+
+    if errors.robot is None:
+        return errors
+    delta = errors.robot.delta.copy()
+    for i, (name, _) in enumerate(PARAMETERS):
+        if name in UNSEEN:
+            delta[i] = 0.0
+    return replace(errors, robot=RobotErrors.from_delta(delta))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -46,12 +68,19 @@ def main(argv: list[str] | None = None) -> None:
         if wanted and not any(w in label for w in wanted):
             continue
         t = time.perf_counter()
-        run = calibrate_robot_in_station(station=args.station, seed=args.seed, levels=lv, progress=lambda s: None)
-        h, n = run.hole_error_mm, run.normality_deg
+        errors = draw_cell_errors(lv, args.seed)
+        if label.startswith("tool set"):
+            errors = with_tool_set(errors)
+        run = calibrate_robot_in_station(
+            station=args.station, seed=args.seed, levels=lv, errors=errors, progress=lambda s: None
+        )
+        h, n, a = run.hole_error_mm, run.normality_deg, run.hole_axes_mm
+        axes = {m: "/".join(f"{v:.3f}" for v in a[m]) for m in a}
         print(
-            f"{label:<45} identified {h['identified']:.4f} mm {n['identified']:.4f} deg | without "
-            f"{h['without_identification']:.4f} mm {n['without_identification']:.4f} deg | "
-            f"{run.document['reprojection_rms_px']:.4f} px | {time.perf_counter() - t:.0f} s",
+            f"{label:<50} identified {h['identified']:.4f} mm (x/y/z {axes['identified']}) {n['identified']:.4f} deg"
+            f" | without {h['without_identification']:.4f} mm (x/y/z {axes['without_identification']}) "
+            f"{n['without_identification']:.4f} deg | {run.document['reprojection_rms_px']:.4f} px | "
+            f"{time.perf_counter() - t:.0f} s",
             flush=True,
         )
 

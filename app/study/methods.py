@@ -42,11 +42,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from app.pipeline.calibrate import calibrate_views
-from app.pipeline.compensate import fit_compensation, fit_to_job
+from app.pipeline.compensate import fit_compensation, fit_to_job, theoretical_trajectory, through_identified_robot
 from app.pipeline.datum import DatumMeasurement, Intrinsics, T_B_T_nominal, fuse_datum, measure_datum
 from app.pipeline.job import station_job
 from app.station import Capture
 from app.station.board_views import BoardCapture
+from app.station.identify import StationIdentificationViews, fit_identification
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
 from vision.detect import to_grey
@@ -66,10 +67,15 @@ class MethodFailure(Exception):
 @dataclass(frozen=True)
 class CaseViews:
     """The captures of one case: per datum, the coarse view (aimed by the nominal model), then the
-    views re-aimed at the measured datum; the first of those is the app's measuring view."""
+    views re-aimed at the measured datum; the first of those is the app's measuring view.
+
+    ``identification``: the station's robot-identification views (taken before the datum views,
+    planned and measured with ours' calibration: `app.station.identify.capture_identification_views`),
+    or why they could not be taken, or None when the trial does not identify."""
 
     station: int
     views: Mapping[int, tuple[Capture, ...]]
+    identification: StationIdentificationViews | str | None = None
 
 
 @dataclass(frozen=True)
@@ -152,9 +158,9 @@ def _main(case: CaseViews, datum: int) -> Capture:
 
 
 class Ours:
-    """Our pipeline (see the module docstring)."""
+    """Our pipeline with the nominal robot (see the module docstring): ``ours_without_identification``."""
 
-    name = "ours"
+    name = "ours_without_identification"
     fuse = True
     calibration_key = "ours"
 
@@ -194,6 +200,31 @@ class OursSingleView(Ours):
 
     name = "ours_single_view"
     fuse = False
+
+
+class OursIdentified(Ours):
+    """Ours with the robot identified at the station by its own camera (`app.station.identify`):
+    the identifiable geometric parameters, X, K and both datum poses estimated together from the
+    station's identification views (`fit_identification`, started from ours' calibration); M
+    from the identified datum poses (`fit_to_job`); the compensated path through the identified
+    model (`through_identified_robot`). Returns the commanded (K, 4, 4) path, not an M.
+
+    Without it (``ours_without_identification``) is `Ours` on the same trial: the same
+    calibration and datum views, the nominal robot."""
+
+    name = "ours"
+    identifies = True
+
+    def compensate(self, calibration: HandEye, case: CaseViews) -> np.ndarray:
+        ident = case.identification
+        if ident is None:
+            raise MethodFailure("identification", "the trial took no identification views")
+        if isinstance(ident, str):
+            raise MethodFailure("identification", ident)
+        result = fit_identification(ident.views, ident.identifiable, calibration.X, ident.datums_B, calibration.camera)
+        M = fit_to_job(station_job(case.station), list(enumerate(result.T_B_T)), calibration.layout.points_3d).M
+        commanded, _ = through_identified_robot(M @ theoretical_trajectory(case.station)[1], result.delta)
+        return commanded
 
 
 # --------------------------------------------------------------------------------------------- paper
@@ -528,12 +559,22 @@ def average_pose(poses: Sequence[np.ndarray]) -> np.ndarray:
 
 
 METHODS: dict[str, Any] = {
-    m.name: m for m in (Ours(), PaperMethod(), PaperCalibratedK(), OpenCVStock(), OpenCVTuned(), OursSingleView())
+    m.name: m
+    for m in (
+        OursIdentified(),
+        Ours(),
+        PaperMethod(),
+        PaperCalibratedK(),
+        OpenCVStock(),
+        OpenCVTuned(),
+        OursSingleView(),
+    )
 }
 """The computed methods by JSON key, in the order of the tables."""
 
 METHOD_LABELS = {
-    "ours": "ours",
+    "ours": "ours (robot identified)",
+    "ours_without_identification": "ours without identification",
     "paper": "paper's method (b)",
     "paper_calibrated_K": "paper's method + calib. K",
     "opencv_stock": "stock OpenCV (c)",

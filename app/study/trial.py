@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -28,8 +28,10 @@ from app.pipeline.datum import DATUM_AZIMUTHS, FUSION_TILTS, Intrinsics, T_B_T_n
 from app.station import Capture, SimStation
 from app.station.calibration import T_E_C_DESIGN, plan_views
 from app.station.cell_errors import ErrorLevels
+from app.station.errors import StationError
+from app.station.identify import MAX_VIEWS, StationIdentificationViews, capture_identification_views
 from app.station.planning import plan_look_at
-from app.station.scoring import score_case
+from app.station.scoring import score_case, score_path
 from app.station.true_robot import tcp_nonrigid_rms_error, tcp_rms_error, workspace_sample
 from app.study.cases import CASES
 from app.study.cell import Controller, build_station, trial_seed
@@ -54,6 +56,8 @@ class TrialSpec:
         cases: case names (`app.study.cases.CASES`).
         methods: method names (`app.study.methods.METHODS`).
         calibration_poses: calibration views planned per trial.
+        identification_views: images of the robot identification at each case's station (≤ 40),
+            taken when a method identifies (``ours``).
         tag: which part of the study this trial belongs to ("" main study, else a budget source).
     """
 
@@ -64,6 +68,7 @@ class TrialSpec:
     methods: tuple[str, ...] = tuple(METHODS)
     calibration_poses: int = 16
     tag: str = ""
+    identification_views: int = MAX_VIEWS
 
 
 @dataclass(frozen=True)
@@ -197,6 +202,30 @@ def estimate_all(
     return estimates, timings
 
 
+def _identification_views(
+    ctl: Controller, station: int, ours: HandEye | Failure | None, count: int, timings: dict[str, float]
+) -> StationIdentificationViews | str:
+    """The station's identification views with ours' calibration, or why there are none; adds the
+    robot time at the speed caps and the planning and detection compute to ``timings`` (s)."""
+    if not isinstance(ours, HandEye):
+        return f"no calibration to plan with ({ours})"
+    t = time.perf_counter()
+    try:
+        ident = capture_identification_views(ctl, station, ours.X, ours.camera, layout=ours.layout, count=count)
+    except (*FAILURES, StationError, ValueError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    finally:
+        timings["capture_identification_s"] = timings.get("capture_identification_s", 0.0) + time.perf_counter() - t
+    for key, value in (
+        ("identification_robot_s", ident.robot_seconds),
+        ("identification_planning_s", ident.planning_seconds),
+        ("identification_detection_s", ident.detection_seconds),
+        ("identification_images", float(ident.images)),
+    ):
+        timings[key] = timings.get(key, 0.0) + value
+    return ident
+
+
 def measure_trial(
     spec: TrialSpec, truth_of: Callable[[SimStation], object] = SimStation.truth, *, keep_captures: bool = False
 ) -> TrialMeasurement:
@@ -219,11 +248,12 @@ def measure_trial(
         out.timings["capture_board_s"] = time.perf_counter() - t
         t = time.perf_counter()
         ours: HandEye | Failure | None = None
-        if "ours" in spec.methods:
+        if any(getattr(METHODS[n], "calibration_key", None) == "ours" for n in spec.methods):
             try:
                 ours = METHODS["ours"].calibrate(calib)
             except FAILURES as exc:
                 ours = _failure("calibration", exc)
+        identifies = any(getattr(METHODS[n], "identifies", False) for n in spec.methods)
         out.timings["calibrate_ours_s"] = time.perf_counter() - t
         X_aim, aim = (ours.X, ours.intrinsics) if isinstance(ours, HandEye) else (T_E_C_DESIGN, None)
         views: dict[str, CaseViews | Failure] = {}
@@ -232,8 +262,13 @@ def measure_trial(
             t = time.perf_counter()
             sim.move_to(case.station, case.deviation_for(seed))  # the simulator's side: hidden D
             out.stations[case_name] = case.station
+            ident: StationIdentificationViews | str | None = None
+            if identifies:
+                # The robot is identified at the station first, then the datums are measured (the
+                # drilling follows the datum views, as in the session).
+                ident = _identification_views(ctl, case.station, ours, spec.identification_views, out.timings)
             try:
-                views[case_name] = capture_case(ctl, X_aim, aim)
+                views[case_name] = replace(capture_case(ctl, X_aim, aim), identification=ident)
             except FAILURES as exc:
                 views[case_name] = _failure("aim", exc)
             out.truths[case_name] = truth_of(sim)  # kept aside for scoring, not opened here
@@ -279,7 +314,11 @@ def score_trial(m: TrialMeasurement) -> list[Row]:
         if isinstance(est, Failure):
             rows.append(Row(m.spec.trial, case_name, method, None, None, str(est), m.spec.tag))
             continue
-        s = score_case(m.stations[case_name], est, m.truths[case_name])  # type: ignore[arg-type]
+        station, truth = m.stations[case_name], m.truths[case_name]
+        if np.asarray(est).shape == (4, 4):  # an M
+            s = score_case(station, est, truth)  # type: ignore[arg-type]
+        else:  # a commanded path (through an identified robot model)
+            s = score_path(station, est, truth)  # type: ignore[arg-type]
         worst = max(max(h.after_mm) for h in s.holes)
         rows.append(Row(m.spec.trial, case_name, method, worst, s.orientation_after_deg, None, m.spec.tag))
     return rows
