@@ -143,6 +143,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--held-out-station", type=int, default=None, help="with --robot: also use the parameters at this station"
     )
+    c.add_argument("--views", type=int, default=40, help="with --robot: identification images, 12..40 (default 40)")
     c.add_argument(
         "--intrinsics-only",
         action="store_true",
@@ -335,7 +336,12 @@ def _dispatch(args: argparse.Namespace) -> int:
         out = "robot_calibration.json" if args.out == "calibration.json" else args.out
         seed = args.seed if args.seed is not None else (scenario.seed if scenario is not None else 0)
         run_calibrate_robot(
-            out, seed=seed, station=args.station, scenario=scenario, held_out_station=args.held_out_station
+            out,
+            seed=seed,
+            station=args.station,
+            scenario=scenario,
+            held_out_station=args.held_out_station,
+            views=args.views,
         )
         return 0
     if args.command == "calibrate" and args.dataset:

@@ -69,6 +69,9 @@ if TYPE_CHECKING:
 MAX_VIEWS = 40
 """At most this many identification images per station (the issue's budget)."""
 
+MIN_VIEWS = 12
+"""At least this many (2 locating views and 10 D-optimal ones, as `TRANSFER_VIEWS`)."""
+
 WORKPIECE_CLEARANCE = 0.02
 """The tool tip must stay at least this far in front of the plate face, m."""
 
@@ -683,22 +686,10 @@ def calibrate_robot_in_station(
     held = [v for i, v in enumerate(observed.views) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
     held_names = {v.name for v in held}
     views = list(locate) + [v for v in observed.views if v.name not in held_names]
-    est_camera = ideal_camera_of(camera)
-    prior = np.array([PRIOR_LENGTH_M if p.kind == "length" else PRIOR_ANGLE_RAD for p in PARAMETERS])
-    result = identify(
-        model,
-        views,
-        plan.reduction.identifiable,
-        X0,
-        datums,
-        est_camera,
-        f_scale_px=0.1,
-        prior_sigma=prior,
-        estimate_intrinsics=True,
-    )
+    result = fit_identification(views, plan.reduction.identifiable, X0, datums, camera, model=model)
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds
-    without = identify(model, views, (), X0, datums, est_camera, f_scale_px=0.1)
+    without = identify(model, views, (), X0, datums, ideal_camera_of(camera), f_scale_px=0.1)
     # Robot time: the locating moves (from the first to the second datum) and the tour, at the caps.
     locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
     tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
@@ -780,7 +771,7 @@ def calibrate_robot_in_station(
         },
         "without_identification_rms_px": without.rms_px,
     }
-    return RobotCalibrationRun(document, hole, normal, transfer, axes)
+    return RobotCalibrationRun(document, hole, normal, hole_axes_mm=axes, held_out_station=transfer)
 
 
 TRANSFER_VIEWS = 12
@@ -836,8 +827,11 @@ def run_calibrate_robot(
     station: int = 0,
     scenario: Scenario | None = None,
     held_out_station: int | None = None,
+    views: int = MAX_VIEWS,
 ) -> RobotCalibrationRun:
-    """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically."""
+    """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically.
+
+    ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
@@ -848,7 +842,11 @@ def run_calibrate_robot(
         station = scenario.station
     if held_out_station is not None and held_out_station == station:
         raise StationError(f"--held-out-station {held_out_station}: must differ from the station identified at")
-    run = calibrate_robot_in_station(station=station, seed=seed, levels=levels, held_out_station=held_out_station)
+    if not MIN_VIEWS <= views <= MAX_VIEWS:
+        raise StationError(f"--views {views}: expected {MIN_VIEWS}..{MAX_VIEWS} identification images")
+    run = calibrate_robot_in_station(
+        station=station, seed=seed, levels=levels, held_out_station=held_out_station, count=views
+    )
     doc = run.document
     parts = doc["compute_seconds_parts"]
     print(
