@@ -159,7 +159,13 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     cp = sub.add_parser("compensate", help="the compensated drilling path: CSV/JSON, G-code and KRL")
-    cp.add_argument("--measurement", required=True, help="a `trimule measure --calibration` file")
+    cp.add_argument(
+        "--measurement", help="a `trimule measure --calibration` file (required without --robot-calibration)"
+    )
+    cp.add_argument(
+        "--robot-calibration",
+        help="a `trimule calibrate --robot` file: M from its identified datums, joints through the identified robot",
+    )
     cp.add_argument("--job", required=True, help="job file (trimule-job/1; `trimule job` writes today's)")
     cp.add_argument("--out", required=True, help="output directory (must not exist or be empty)")
     cp.add_argument("--overwrite", action="store_true", help="replace an --out directory compensate wrote")
@@ -230,7 +236,18 @@ FILE_OUTPUTS = {
 FOLDER_OUTPUTS = {"compensate": ("out",), "render": ("out",), "serve": ("save_dataset",)}
 """Per command, the options naming a folder it writes (`app.dataset.folder.replace_folder`)."""
 
-INPUTS = ("scenario", "calibration", "dataset", "measurement", "job", "camera_model", "poses", "camera", "profile")
+INPUTS = (
+    "scenario",
+    "calibration",
+    "dataset",
+    "measurement",
+    "robot_calibration",
+    "job",
+    "camera_model",
+    "poses",
+    "camera",
+    "profile",
+)
 """Options that name files or folders a command reads (when they exist as paths)."""
 
 
@@ -366,7 +383,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "compensate":
         from app.pipeline.compensate import run_compensate
 
-        run_compensate(args.measurement, args.job, args.out, overwrite=args.overwrite)
+        run_compensate(
+            args.measurement, args.job, args.out, overwrite=args.overwrite, robot_calibration=args.robot_calibration
+        )
         return 0
     if args.command == "job":
         from app.pipeline.job import write_job

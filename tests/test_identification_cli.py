@@ -17,7 +17,7 @@ def test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot(tmp_path: P
     printed = capsys.readouterr().out
     doc = json.loads(out.read_text())
     assert doc["format"] == "trimule-robot-calibration"
-    from app.station.identify import load_robot_calibration
+    from app.pipeline.robot_calibration import load_robot_calibration
 
     loaded = load_robot_calibration(out)  # what the app reads back
     assert loaded.station == 0 and set(loaded.unidentifiable) == {u["name"] for u in doc["unidentifiable"]}
@@ -61,7 +61,7 @@ def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:
 def test_robot_calibration_file_is_loaded_and_bad_keys_are_named(tmp_path: Path) -> None:
     import pytest
 
-    from app.station.identify import load_robot_calibration
+    from app.pipeline.robot_calibration import load_robot_calibration
     from vision.exceptions import CalibrationFileError
 
     good = {

@@ -158,7 +158,7 @@ def _rows(labels: list[str], path: np.ndarray) -> list[dict[str, Any]]:
 
 def _csv(rows: list[dict[str, Any]]) -> str:
     buf = io.StringIO()
-    keys = [k for k in rows[0] if k != "T_B_E"]
+    keys = [k for k in rows[0] if not k.startswith("T_B_E")]
     w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
     w.writeheader()
     for r in rows:
@@ -197,15 +197,56 @@ def _krl(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def run_compensate(measurement: str, job: str, out: str, *, overwrite: bool = False) -> dict[str, Any]:
-    """`trimule compensate`: read both files, fit M, IK along the path, write DIR atomically."""
-    meas = load_measurement(measurement)
-    j = load_job(job)
+def run_compensate(
+    measurement: str | None,
+    job: str,
+    out: str,
+    *,
+    overwrite: bool = False,
+    robot_calibration: str | None = None,
+) -> dict[str, Any]:
+    """`trimule compensate`: read the files, fit M, IK along the path, write DIR atomically.
+
+    With ``robot_calibration`` (a ``robot_calibration.json``): M from the datum poses identified
+    with the robot (the file's ``T_B_T``), and the joint targets through the identified model
+    (`through_identified_robot`); the path files then carry the COMMANDED tool tip and axis (what
+    the nominal controller is sent so that the identified robot reaches the job) and, per pose,
+    ``T_B_E_target`` (where the identified model puts the tool). A measurement made with the
+    nominal robot is refused beside it: its datums already hold the robot's error at the datum
+    views, and the identified model would correct that part a second time."""
     from app.dataset.values import opencv_errors_named
 
-    with opencv_errors_named(f"--measurement {measurement} with --job {job}"):
+    j = load_job(job)
+    robot = None
+    if robot_calibration is not None:
+        from app.pipeline.robot_calibration import load_robot_calibration
+
+        if measurement is not None:
+            raise DatasetError(
+                f"--measurement {measurement} with --robot-calibration {robot_calibration}: datums measured with the "
+                "nominal robot cannot be compensated through the identified one; drop --measurement to use the "
+                "datums identified with the robot"
+            )
+        robot = load_robot_calibration(robot_calibration)
+        if not robot.T_B_T:
+            raise DatasetError(f"{robot_calibration}: T_B_T: the robot calibration holds no datum poses")
+        meas = {"datums": robot.T_B_T, "points_T": np.asarray(DEFAULT_LAYOUT.points_3d)}
+        source = f"--robot-calibration {robot_calibration}"
+    elif measurement is None:
+        raise DatasetError("compensate: give --measurement FILE (or --robot-calibration FILE)")
+    else:
+        meas = load_measurement(measurement)
+        source = f"--measurement {measurement}"
+    with opencv_errors_named(f"{source} with --job {job}"):
         fit, labels, nominal, path = compensate(meas, j)
+    targets = None
+    if robot is not None:
+        targets = path
+        path, _ = through_identified_robot(targets, robot.delta)
     rows = _rows(labels, path)  # IK of every pose before anything is written
+    if targets is not None:
+        for row, T in zip(rows, targets, strict=True):
+            row["T_B_E_target"] = T.tolist()
     doc = {
         "format": "trimule-path/1",
         "frames": "positions mm and tool axes in the robot base B; T_B_E in metres",
@@ -215,6 +256,12 @@ def run_compensate(measurement: str, job: str, out: str, *, overwrite: bool = Fa
         "fit": fit.report_mm(),
         "poses": rows,
     }
+    if robot is not None:
+        doc["robot_calibration"] = robot_calibration
+        doc["robot_calibration_note"] = (
+            "tip, axis and T_B_E are the commanded poses (the nominal controller's IK gives the joints listed); "
+            "T_B_E_target is where the identified robot puts the tool"
+        )
 
     def fill(tmp: Path) -> None:
         (tmp / "path.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
@@ -228,5 +275,8 @@ def run_compensate(measurement: str, job: str, out: str, *, overwrite: bool = Fa
         f"compensate: M from {len(meas['datums'])} datum(s), fit RMS {fit.rms * 1e3:.4f} mm; "
         f"{len(rows)} poses moved by up to {shift:.3f} mm"
     )
+    if targets is not None:
+        correction = np.linalg.norm((path - targets)[:, :3, 3], axis=1).max() * 1e3
+        print(f"  through the identified robot ({robot_calibration}): commanded tips up to {correction:.3f} mm off")
     print(f"wrote {out}/path.csv, path.json, program.nc (ISO G-code, G43.5 I J K), program.src (KUKA KRL)")
     return doc

@@ -15,7 +15,6 @@ tip), C (camera). Metres and radians; seconds for time.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -25,6 +24,10 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from app.pipeline.robot_calibration import (
+    ROBOT_CALIBRATION_FORMAT,
+    ROBOT_CALIBRATION_VERSION,
+)
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
 from app.station.planning import (
@@ -58,7 +61,7 @@ from robot.identification.selection import Selection, select_d_optimal
 from robot.job import drilling_trajectory
 from robot.kinematics import JointState, TriMule
 from vision.camera import PAPER_CAMERA, CameraModel
-from vision.exceptions import CalibrationFileError, VisionError
+from vision.exceptions import VisionError
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
 from vision.pose import measure_marker
 
@@ -584,9 +587,6 @@ with both; 0.159, 0.244, 0.135, 0.128 mm without identification."""
 PRIOR_ANGLE_RAD = 5e-4
 """Prior σ of each angle-parameter error (rad), ≈ PRIOR_LENGTH_M over a 1 m lever."""
 
-ROBOT_CALIBRATION_FORMAT = "trimule-robot-calibration"
-ROBOT_CALIBRATION_VERSION = 1
-
 
 def uncalibrated_levels() -> ErrorLevels:
     """DESIGN.md's profile ``uncalibrated``: the realistic levels with ``robot_geometric_rms_mm = 0.5``."""
@@ -871,70 +871,10 @@ def run_calibrate_robot(
         print(f"  rejected {item['name']}: {item['reason']}")
     for name in run.hole_error_mm:
         print(
-            f"  holes (simulator truth), {name}: worst axis {run.hole_error_mm[name]:.4f} mm, "
+            f"  holes (simulator truth), {name}: worst axis {run.hole_error_mm[name]:.4f} mm "
+            f"(x/y/z of B {'/'.join(f'{v:.4f}' for v in run.hole_axes_mm[name])}; z is along the drill), "
             f"normality {run.normality_deg[name]:.4f} deg"
         )
     write_json_atomic(out, doc)
     print(f"wrote {out}")
     return run
-
-
-@dataclass(frozen=True)
-class LoadedRobotCalibration:
-    """A ``robot_calibration.json`` as the pipeline uses it.
-
-    Attributes:
-        delta: (n,) parameter errors in `robot.identification.model.PARAMETERS` order (m, rad),
-            zero for those not identified.
-        sigma: (n,) their σ (NaN where not identified).
-        station: the station it was identified at.
-        unidentifiable: names the file lists as unidentifiable.
-    """
-
-    delta: np.ndarray
-    sigma: np.ndarray
-    station: int
-    unidentifiable: tuple[str, ...]
-
-
-def load_robot_calibration(path: str | Path) -> LoadedRobotCalibration:
-    """Read and check a robot calibration file; raises `CalibrationFileError` naming the file and key."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationFileError(
-            f"{p}: no such robot calibration file (trimule calibrate --robot writes one)"
-        ) from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise CalibrationFileError(f"{p}: cannot read as JSON ({str(exc)[:120]})") from None
-    if not isinstance(doc, dict) or doc.get("format") != ROBOT_CALIBRATION_FORMAT:
-        raise CalibrationFileError(f"{p}: format: expected {ROBOT_CALIBRATION_FORMAT!r}")
-    if doc.get("version") != ROBOT_CALIBRATION_VERSION:
-        raise CalibrationFileError(f"{p}: version: expected {ROBOT_CALIBRATION_VERSION}, got {doc.get('version')!r}")
-    params = doc.get("parameters")
-    if not isinstance(params, dict):
-        raise CalibrationFileError(f"{p}: parameters: must be an object")
-    delta = np.zeros(len(PARAMETERS))
-    sigma = np.full(len(PARAMETERS), math.nan)
-    for name, entry in params.items():
-        if name not in PARAMETER_NAMES:
-            raise CalibrationFileError(f"{p}: parameters.{name}: not a parameter of the identification model")
-        if not isinstance(entry, dict):
-            raise CalibrationFileError(f"{p}: parameters.{name}: must be an object with value and sigma")
-        for key in ("value", "sigma"):
-            v = entry.get(key)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise CalibrationFileError(f"{p}: parameters.{name}.{key}: expected a finite number, got {v!r}")
-        # Geometric errors of an assembled robot are sub-centimetre; more is a unit mistake.
-        if abs(entry["value"]) > 0.01:
-            raise CalibrationFileError(f"{p}: parameters.{name}.value: {entry['value']!r} is beyond 0.01 (m or rad)")
-        i = PARAMETER_NAMES.index(name)
-        delta[i], sigma[i] = float(entry["value"]), float(entry["sigma"])
-    station = doc.get("station")
-    if isinstance(station, bool) or not isinstance(station, int):
-        raise CalibrationFileError(f"{p}: station: expected an integer, got {station!r}")
-    unident = doc.get("unidentifiable", [])
-    if not isinstance(unident, list) or not all(isinstance(u, dict) and "name" in u for u in unident):
-        raise CalibrationFileError(f"{p}: unidentifiable: must be a list of objects with a name")
-    return LoadedRobotCalibration(delta, sigma, station, tuple(str(u["name"]) for u in unident))
