@@ -4,50 +4,129 @@ prints, and its refusal of a dataset."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from pathlib import Path
 
+import pytest
+
 from app.cli import main
+from app.pipeline.robot_calibration import load_robot_calibration
 from robot.identification.model import PARAMETER_NAMES
 
+VIEWS = 16
+"""Identification images of the CLI run (``--views``; the product's default is 40): the fit's
+figures below were measured at 16, which keeps the test at ~20 s CPU."""
 
-def test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot(tmp_path: Path, capsys) -> None:
-    out = tmp_path / "robot_calibration.json"
-    assert main(["calibrate", "--robot", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
-    doc = json.loads(out.read_text())
+
+@pytest.fixture(scope="module")
+def robot_calibration(tmp_path_factory) -> tuple[Path, dict, str]:
+    """One `trimule calibrate --robot --views 16` run (station 0, seed 0, profile uncalibrated):
+    (file, its JSON, what it printed)."""
+    out = tmp_path_factory.mktemp("robot") / "robot_calibration.json"
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        assert main(["calibrate", "--robot", "--views", str(VIEWS), "--out", str(out)]) == 0
+    return out, json.loads(out.read_text()), buffer.getvalue()
+
+
+def _holes(printed: str, name: str) -> list[float]:
+    """(worst, x, y, z) mm of a printed holes line."""
+    line = [ln for ln in printed.splitlines() if f"holes (simulator truth), {name}:" in ln][0]
+    worst = float(line.split("worst axis ")[1].split(" mm")[0])
+    axes = [float(v) for v in line.split("x/y/z of B ")[1].split(";")[0].split("/")]
+    return [worst, *axes]
+
+
+def test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot(robot_calibration) -> None:
+    out, doc, printed = robot_calibration
     assert doc["format"] == "trimule-robot-calibration"
-    from app.pipeline.robot_calibration import load_robot_calibration
-
     loaded = load_robot_calibration(out)  # what the app reads back
     assert loaded.station == 0 and set(loaded.unidentifiable) == {u["name"] for u in doc["unidentifiable"]}
+    assert loaded.T_B_T is not None and set(loaded.T_B_T) == {0, 1}
     identified, unidentifiable = set(doc["parameters"]), {u["name"] for u in doc["unidentifiable"]}
     assert identified.isdisjoint(unidentifiable)
     assert identified | unidentifiable == set(PARAMETER_NAMES)
+    assert {"L_t", "zero.A"} <= unidentifiable  # after the last joint: X absorbs them
     assert all(p["sigma"] > 0 for p in doc["parameters"].values())
     assert all(u["reason"] for u in doc["unidentifiable"])
     # Budget of the issue: at most 40 images, 3 min of robot time at the speed caps.
-    assert doc["images"] <= 40
+    assert doc["images"] == VIEWS
     assert doc["robot_seconds"] <= 180.0
-    assert len(doc["views_used"]) >= 30
+    assert len(doc["views_used"]) >= VIEWS - 3
     assert all(len(v["joints"]) == 5 for v in doc["views_used"])
-    # Measured (seed 0): 0.016 px identified against 0.079 px with the nominal robot.
+    # Measured (seed 0, 16 views): 0.012 px identified against 0.335 px with the nominal robot.
     assert doc["reprojection_rms_px"] < 0.03
-    assert doc["reprojection_rms_px"] < 0.5 * doc["without_identification_rms_px"]
-    held = {h["model"]: h for h in doc["held_out"]}
-    assert held, "no held-out views"
+    assert doc["reprojection_rms_px"] < 0.2 * doc["without_identification_rms_px"]
+    held = {h["model"] for h in doc["held_out"]}
+    assert held == {"identified", "without_identification"}
     worst = {m: max(h["rms_px"] for h in doc["held_out"] if h["model"] == m) for m in held}
-    assert worst["identified"] < worst["without_identification"]
-    # Holes scored from the simulator's truth.
-    line = [ln for ln in printed.splitlines() if "holes (simulator truth), identified" in ln][0]
-    identified_mm = float(line.split("worst axis ")[1].split(" mm")[0])
-    line = [ln for ln in printed.splitlines() if "without_identification: worst axis" in ln][0]
-    without_mm = float(line.split("worst axis ")[1].split(" mm")[0])
-    # On the second-edition cell model (issue 18: non-rigid geometry 0.5 mm RMS, base offset,
-    # compliance, backlash, drift) this seed measures 0.188 mm identified against 0.681 mm without;
-    # issue 19's 0.10 mm target is not met there (it was 0.052 mm on the first-edition model).
-    assert identified_mm < 0.4
-    assert identified_mm < 0.5 * without_mm
+    assert worst["identified"] < 0.5 * worst["without_identification"]  # measured 0.025 vs 0.116 px
+    # Holes scored from the simulator's truth through the true robot under the drilling load.
+    # In the plate's plane (x, y of B) identification cuts the error (measured 0.14 / 0.11 mm
+    # against 0.12 / 0.73 mm); along the drill (z) neither reaches: the true tool is 1.19 mm
+    # shorter than the controller's (L_t), which no camera on the spindle can see (0.90 vs 1.07 mm).
+    identified_mm, without_mm = _holes(printed, "identified"), _holes(printed, "without_identification")
+    assert max(identified_mm[1:3]) < 0.5 * max(without_mm[1:3])
+    assert identified_mm[0] == max(identified_mm[1:])
+
+
+def test_compensate_through_the_robot_calibration(robot_calibration, tmp_path: Path, capsys) -> None:
+    """`trimule compensate --robot-calibration`: M from the identified datums, the joints through
+    the identified model; the commanded path is what reaches the job through that model."""
+    import numpy as np
+
+    from robot.identification.model import IdentificationModel
+    from robot.kinematics import TriMule
+
+    out, doc, _ = robot_calibration
+    job = tmp_path / "job.json"
+    assert main(["job", "--station", "0", "--out", str(job)]) == 0
+    path_dir = tmp_path / "path"
+    assert main(["compensate", "--robot-calibration", str(out), "--job", str(job), "--out", str(path_dir)]) == 0
+    written = json.loads((path_dir / "path.json").read_text())
+    assert written["robot_calibration"] == str(out)
+    model, nominal = IdentificationModel(), TriMule()
+    delta = load_robot_calibration(out).delta
+    for pose in written["poses"]:
+        joints = nominal.inverse(
+            np.array([pose["x_mm"], pose["y_mm"], pose["z_mm"]]) * 1e-3, np.array([pose["i"], pose["j"], pose["k"]])
+        )
+        assert np.allclose([joints.rho1 * 1e3, joints.A], [pose["rho1_mm"], np.radians(pose["A_deg"])], atol=1e-6)
+        reached = model.tool_pose(joints.actuated, delta, seed=joints)
+        target = np.asarray(pose["T_B_E_target"])
+        assert np.linalg.norm(reached[:3, 3] - target[:3, 3]) < 1e-7  # m
+        assert np.linalg.norm(reached[:3, 2] - target[:3, 2]) < 1e-7
+    # The identified robot's correction is real: the commanded tips are off the targets by mm.
+    shift = max(
+        np.linalg.norm(np.asarray(p["T_B_E"])[:3, 3] - np.asarray(p["T_B_E_target"])[:3, 3]) for p in written["poses"]
+    )
+    assert shift > 1e-3
+    capsys.readouterr()
+    # A nominal-robot measurement beside the robot calibration is refused, nothing written.
+    again = tmp_path / "path2"
+    assert (
+        main(
+            [
+                "compensate",
+                "--robot-calibration",
+                str(out),
+                "--measurement",
+                str(job),
+                "--job",
+                str(job),
+                "--out",
+                str(again),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--measurement" in err[0] and "nominal robot" in err[0]
+    assert not again.exists()
+    assert main(["compensate", "--job", str(job), "--out", str(again)]) == 2
+    assert "--measurement" in capsys.readouterr().err and not again.exists()
 
 
 def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:
@@ -59,9 +138,6 @@ def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:
 
 
 def test_robot_calibration_file_is_loaded_and_bad_keys_are_named(tmp_path: Path) -> None:
-    import pytest
-
-    from app.pipeline.robot_calibration import load_robot_calibration
     from vision.exceptions import CalibrationFileError
 
     good = {
