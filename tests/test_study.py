@@ -33,7 +33,10 @@ from app.study.trial import (
     score_trial,
 )
 
-METHOD_KEYS = ("ours", "paper", "paper_calibrated_K", "opencv_stock", "opencv_tuned")
+METHOD_KEYS = ("ours", "ours_without_identification", "paper", "paper_calibrated_K", "opencv_stock", "opencv_tuned")
+
+IDENTIFICATION_VIEWS = 12
+"""Ours' robot identification images per station in these tests (the study's default is 40)."""
 
 
 class TruthAccessed(AssertionError):
@@ -55,7 +58,7 @@ class Sealed:
 
 def _ideal_spec(trial: int = 0, cases: tuple[str, ...] = ("case-c",)) -> TrialSpec:
     _, levels = load_levels("ideal")
-    return TrialSpec(trial, 11, levels, cases)
+    return TrialSpec(trial, 11, levels, cases, identification_views=IDENTIFICATION_VIEWS)
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +72,14 @@ def sealed_realistic() -> object:
 
     mp.setattr(SimStation, "truth", no_truth)
     try:
-        spec = TrialSpec(0, 4, load_levels("realistic")[1], ("random-s1",), calibration_poses=12)
+        spec = TrialSpec(
+            0,
+            4,
+            load_levels("realistic")[1],
+            ("random-s1",),
+            calibration_poses=12,
+            identification_views=IDENTIFICATION_VIEWS,
+        )
         measured = measure_trial(spec, truth_of=lambda sim: Sealed(), keep_captures=True)
     finally:
         mp.undo()  # the seal holds during the measurement only (the other tests may open the truth)
@@ -78,11 +88,14 @@ def sealed_realistic() -> object:
 
 def test_the_realistic_chain_runs_through_every_method_with_the_truth_sealed(sealed_realistic) -> None:
     m = sealed_realistic
-    # every method produced an M from the captures alone, with every error source on
+    # every method produced an M (ours: the commanded path through the robot it identified at the
+    # station) from the captures alone, with every error source on
     for method in (*METHOD_KEYS, "ours_single_view"):
         est = m.estimates[("random-s1", method)]
         assert not isinstance(est, Failure), f"{method}: {est}"
-        assert np.asarray(est).shape == (4, 4)
+        assert np.asarray(est).shape == ((12, 4, 4) if method == "ours" else (4, 4))
+    ident = m.views["random-s1"].identification
+    assert not isinstance(ident, str) and ident.images == IDENTIFICATION_VIEWS
     assert len(m.calibration.board) >= 20  # the tuned baseline's ChArUco views were taken
     # ... and the seal is real: scoring, the only reader of the truth, trips it
     with pytest.raises(TruthAccessed):
@@ -222,7 +235,7 @@ def test_reduced_study_writes_the_contract_keys(tmp_path) -> None:
     out = tmp_path / "study.json"
     proc = _run_cli(
         "--profile", "ideal", "--trials", "2", "--cases", "case-c", "--jobs", "1", "--budget-trials", "0",
-        "--json", str(out),
+        "--identification-views", str(IDENTIFICATION_VIEWS), "--json", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
@@ -251,6 +264,8 @@ def test_reduced_study_writes_the_contract_keys(tmp_path) -> None:
         (["--trials", "3"], "--trials needs --profile"),
         (["--profile", "no-such-profile"], "no-such-profile"),
         (["--profile", "ideal", "--cases", "case-z"], "case-z"),
+        (["--identification-views", "12"], "--identification-views needs --profile"),
+        (["--profile", "ideal", "--identification-views", "41"], "12..40"),
     ],
 )
 def test_bad_study_arguments_are_refused_by_name(args, needle, capsys) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-STUDY_FLAGS = ("trials", "jobs", "scheduler", "cases", "budget_trials")
+STUDY_FLAGS = ("trials", "jobs", "scheduler", "cases", "budget_trials", "identification_views")
 
 
 def _positive(text: str) -> int:
@@ -14,6 +14,16 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if n < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {n}")
+    return n
+
+
+def _identification_views(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer 12..40, got {text!r}") from None
+    if not 12 <= n <= 40:
+        raise argparse.ArgumentTypeError(f"expected an integer 12..40, got {n}")
     return n
 
 
@@ -73,6 +83,11 @@ def add_study_arguments(p: argparse.ArgumentParser) -> None:
         type=_count,
         help="trials per group of error sources for the budget (default min(trials, 6), 0 = none)",
     )
+    g.add_argument(
+        "--identification-views",
+        type=_identification_views,
+        help="images of ours' robot identification at each case's station, 12..40 (default 40)",
+    )
 
 
 def refuse_study_flags(args: argparse.Namespace) -> None:
@@ -101,5 +116,6 @@ def run_from_args(args: argparse.Namespace) -> int:
         seed=args.seed,
         cases=args.cases,
         budget_trials=args.budget_trials,
+        identification_views=args.identification_views or 40,
     )
     return 0

@@ -165,8 +165,11 @@ def run_study(
     cases: str | None = None,
     budget_trials: int | None = None,
     calibration_poses: int = 12,
+    identification_views: int = 40,
 ) -> dict[str, object]:
-    """The study: ``trials`` per case under ``profile``, every method on the same images; budget; JSON."""
+    """The study: ``trials`` per case under ``profile``, every method on the same images; budget; JSON.
+
+    ``identification_views``: images of ours' robot identification at each case's station."""
     if trials < 1:
         raise StudyArgumentError(f"--trials: expected >= 1, got {trials}")
     if jobs is not None and jobs < 1:
@@ -180,11 +183,23 @@ def run_study(
         groups = [("none", "–", {}, levels.scaled(0.0)), *groups]
     # The budget is ours' and is judged where the study leads: on the uncalibrated stations.
     budget_cases = tuple(transfer_cases(list(case_names))) or case_names
-    specs = [TrialSpec(i, seed, levels, case_names, methods, calibration_poses) for i in range(trials)]
+    specs = [
+        TrialSpec(i, seed, levels, case_names, methods, calibration_poses, identification_views=identification_views)
+        for i in range(trials)
+    ]
     # Budget trial i draws every variate as main trial i does (the error model draws them all
     # whatever the levels), so each group alone is exactly its share of those trials' draws.
     budget_specs = [  # trial-major: an interrupted run has a few trials of EVERY group
-        TrialSpec(i, seed, lv, budget_cases, ("ours",), calibration_poses, tag=group)
+        TrialSpec(
+            i,
+            seed,
+            lv,
+            budget_cases,
+            ("ours",),
+            calibration_poses,
+            tag=group,
+            identification_views=identification_views,
+        )
         for i in range(n_budget)
         for group, _, _, lv in groups
     ]
@@ -210,6 +225,31 @@ def run_study(
         name, levels, seed, case_names, methods, results, budget_results, groups, n_budget, budget_cases,
         elapsed=elapsed, where=where, json_path=json_path,
     )  # fmt: skip
+
+
+AXES_METHODS = ("ours", "ours_without_identification")
+"""Methods whose hole error the report splits into the plate's plane and the drilling direction."""
+
+
+def _hole_axes(rows: Sequence[Row], methods: Sequence[str], case_names: Sequence[str]) -> dict[str, dict[str, object]]:
+    """For `AXES_METHODS`: stats of the worst in-plane (x, y of B) and along-drill (z) hole error
+    per case-trial, over the uncalibrated stations (all cases when there are none)."""
+    cases = set(transfer_cases(list(case_names))) or set(case_names)
+    out: dict[str, dict[str, object]] = {}
+    for method in (m for m in AXES_METHODS if m in methods):
+        ok = [r for r in rows if r.method == method and r.case in cases and r.hole_axes_mm is not None]
+        trials = [r.trial for r in ok]
+        out[method] = {
+            "cases": ", ".join(sorted(cases)),
+            "in_plane_mm": stats([max(r.hole_axes_mm[:2]) for r in ok], trials),  # type: ignore[index]
+            "along_drill_mm": stats([r.hole_axes_mm[2] for r in ok], trials),  # type: ignore[index]
+        }
+    return out
+
+
+def _ci_text(s: dict[str, object]) -> str:
+    ci = s.get("p95_ci")
+    return f"[{ci[0]:.3f}, {ci[1]:.3f}]" if isinstance(ci, list) else ""
 
 
 def report(
@@ -249,6 +289,13 @@ def report(
             if m != "ours"
         )
     )
+    axes = _hole_axes(rows, methods, case_names)
+    for method, a in axes.items():
+        print(
+            f"   {METHODS_LABEL(method)}, {a['cases']}: in the plate's plane (x, y of B) p95 "
+            f"{fmt(a['in_plane_mm']['p95'], 3)} mm {_ci_text(a['in_plane_mm'])}, along the drill (z) p95 "
+            f"{fmt(a['along_drill_mm']['p95'], 3)} mm {_ci_text(a['along_drill_mm'])}"
+        )
     diagnostics = [{"trial": r.spec.trial, **r.diagnostics} for r in results]
     nonrigid = [d["robot_nonrigid_rms_mm"] for d in diagnostics if d.get("robot_nonrigid_rms_mm") is not None]
     if nonrigid:
@@ -279,6 +326,7 @@ def report(
         "budget": budget,
         "budget_trials": n_budget,
         "budget_cases": list(budget_cases),
+        "hole_axes": axes,
         "diagnostics": {
             "robot_nonrigid_rms_mm_mean": float(np.mean(nonrigid)) if nonrigid else None,
             "per_trial": diagnostics,
@@ -315,6 +363,7 @@ def report_partial(record: str, profile: str, cases: str | None = None, seed: in
                     r["orientation_error_deg"],
                     r["failure"],
                     d["tag"],
+                    tuple(r["hole_axes_mm"]) if r.get("hole_axes_mm") else None,
                 )  # fmt: skip
                 for r in d["rows"]
             )

@@ -292,6 +292,9 @@ class Row:
     orientation_error_deg: float | None
     failure: str | None = None
     tag: str = ""
+    hole_axes_mm: tuple[float, float, float] | None = None
+    """Worst error over the holes along each axis of B (x, y in the plate's plane, z along the
+    drill), mm; ``hole_error_mm`` is their largest."""
 
     def as_dict(self) -> dict[str, object]:
         d: dict[str, object] = {
@@ -302,6 +305,8 @@ class Row:
             "orientation_error_deg": self.orientation_error_deg,
             "failure": self.failure,
         }
+        if self.hole_axes_mm is not None:
+            d["hole_axes_mm"] = list(self.hole_axes_mm)
         if self.tag:
             d["source"] = self.tag
         return d
@@ -319,8 +324,10 @@ def score_trial(m: TrialMeasurement) -> list[Row]:
             s = score_case(station, est, truth)  # type: ignore[arg-type]
         else:  # a commanded path (through an identified robot model)
             s = score_path(station, est, truth)  # type: ignore[arg-type]
-        worst = max(max(h.after_mm) for h in s.holes)
-        rows.append(Row(m.spec.trial, case_name, method, worst, s.orientation_after_deg, None, m.spec.tag))
+        axes = np.max(np.array([h.after_mm for h in s.holes]), axis=0)
+        worst = float(np.max(axes))
+        per_axis = (float(axes[0]), float(axes[1]), float(axes[2]))
+        rows.append(Row(m.spec.trial, case_name, method, worst, s.orientation_after_deg, None, m.spec.tag, per_axis))
     return rows
 
 
