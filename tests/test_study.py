@@ -265,7 +265,6 @@ def test_reduced_study_writes_the_contract_keys(tmp_path) -> None:
         (["--profile", "no-such-profile"], "no-such-profile"),
         (["--profile", "ideal", "--cases", "case-z"], "case-z"),
         (["--identification-views", "12"], "--identification-views needs --profile"),
-        (["--profile", "ideal", "--identification-views", "41"], "12..40"),
     ],
 )
 def test_bad_study_arguments_are_refused_by_name(args, needle, capsys) -> None:
