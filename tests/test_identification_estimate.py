@@ -160,3 +160,45 @@ def test_simulator_truth_robot_held_out_views_and_holes() -> None:
     assert hole_id < 0.07
     assert hole_id < 0.5 * hole_without
     assert normal_id < 0.015
+
+
+def test_print_scale_is_estimated_with_the_robot_and_its_jacobian_column_is_right() -> None:
+    """Views measured against a print believed 0.12 % larger than it is (what the self-calibration
+    took from the nominal robot's motion at station 0, seed 0): the scale unknown's analytic
+    Jacobian column matches central differences, and the joint fit finds the true factor within
+    its σ, through the strut encoders' metric motion (the robot parameters, X and datums free)."""
+    from robot.identification.estimate import _Problem
+
+    plan = station_plan()
+    rng = np.random.default_rng(3)
+    idx = list(plan.reduction.indices)
+    delta = np.zeros(len(parameter_scales()))
+    delta[idx] = rng.standard_normal(len(idx)) * parameter_scales()[idx] * 3.0
+    nominal = [T_B_datum_nominal(0, j) for j in (0, 1)]
+    datums = [_perturbed(T, rng, 3e-3, math.radians(0.2)) for T in nominal]
+    believed = 1.0012
+    views = []
+    for k in plan.chosen:
+        T_B_E = MODEL.tool_pose(plan.candidates[k].joints.actuated, delta, seed=plan.candidates[k].joints)
+        v = _observe(plan, k, T_B_E, T_E_C_MOUNT, datums, rng, f"view{k}")
+        views.append(View(v.q, v.datum, v.object_points * believed, v.image_points, v.name, v.seed))
+
+    problem = _Problem(MODEL, views, idx, np.zeros(len(delta)), T_E_C_MOUNT, nominal, CAMERA, False, 1.0)
+    some = list(range(6))
+    x = np.zeros(problem.n)
+    x[: len(idx)] = 0.5  # away from the start, so the column is checked at a general point
+    x[problem.n_robot + 18] = 3.0  # the scale unknown (0.03 %)
+    _, J = problem.evaluate(x, some, True)
+    c, h = problem.n_robot + 18, 1e-4
+    xp, xm = x.copy(), x.copy()
+    xp[c] += h
+    xm[c] -= h
+    fd = (problem.evaluate(xp, some, False)[0] - problem.evaluate(xm, some, False)[0]) / (2 * h)
+    assert np.max(np.abs(J[:, c] - fd)) < 1e-6 * np.max(np.abs(fd))
+
+    result = identify(
+        MODEL, views, plan.reduction.identifiable, T_E_C_MOUNT, nominal, CAMERA, f_scale_px=0.1, estimate_scale=True
+    )
+    assert result.sigma_target_scale is not None and result.sigma_target_scale < 1e-4
+    assert abs(result.target_scale * believed - 1.0) < 4.0 * result.sigma_target_scale
+    assert 0.7 * NOISE_PX < result.rms_px < 1.3 * NOISE_PX

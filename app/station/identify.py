@@ -560,8 +560,11 @@ def fit_identification(
     model: IdentificationModel | None = None,
 ) -> IdentificationResult:
     """The joint estimate as ``trimule calibrate --robot`` runs it: the identifiable robot
-    parameters (MAP, prior `identification_prior`), X, both datum poses and the intrinsics refined
-    on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the outlier loop."""
+    parameters (MAP, prior `identification_prior`), X, both datum poses, the marker's print scale
+    and the intrinsics refined on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the
+    outlier loop. The scale matters most: taken from the self-calibration (the nominal robot's
+    motion) it was 0.12 % off at station 0 seed 0, and the holes 0.33 mm deep off with it; estimated
+    here 0.016 mm (tool length and A zero set right, `app.study.identify_sources`)."""
     return identify(
         model or IdentificationModel(),
         list(views),
@@ -572,6 +575,7 @@ def fit_identification(
         f_scale_px=0.1,
         prior_sigma=identification_prior(),
         estimate_intrinsics=True,
+        estimate_scale=True,
     )
 
 
@@ -670,6 +674,7 @@ def calibrate_robot_in_station(
         X0 = selfcal.X
         camera = selfcal.camera or sim.camera
         layout = DEFAULT_LAYOUT
+        layout_scale = selfcal.joint.target_scale if selfcal.joint is not None else 1.0
         if selfcal.joint is not None and selfcal.joint.target_scale != 1.0:
             layout = scaled_layout(DEFAULT_LAYOUT, selfcal.joint.target_scale)
         datums, locate = locate_datums(sim, station, X0, camera, layout=layout)
@@ -705,7 +710,7 @@ def calibrate_robot_in_station(
     for label, fit in (("identified", result), ("without_identification", without)):
         for view, (T_C_T, rms) in zip(held, predict_views(model, fit, held), strict=True):
             # Measured: the view's own pose in the same intrinsics as the prediction.
-            T_meas = fit_view_pose(view, fit.camera, T_C_T)
+            T_meas = fit_view_pose(view, fit.camera, T_C_T, fit.target_scale)
             d = np.linalg.inv(T_meas) @ T_C_T
             held_out.append(
                 {
@@ -749,6 +754,10 @@ def calibrate_robot_in_station(
         "sigma_intrinsics": dict(
             zip(INTRINSIC_NAMES, (result.sigma_intrinsics if result.sigma_intrinsics is not None else []), strict=False)
         ),
+        "target_scale": layout_scale * result.target_scale,
+        "sigma_target_scale": result.sigma_target_scale,
+        "target_scale_note": "the marker's print scale estimated with the robot (the self-calibration's, "
+        "taken from the nominal robot's motion, is the start)",
         "reprojection_rms_px": result.rms_px,
         "views_used": [
             {"name": v.name, "datum": v.datum, "joints": [float(x) for x in v.q], "rms_px": result.view_rms_px[v.name]}

@@ -41,6 +41,9 @@ OUTLIER_MAD_FACTOR = 5.0
 REBASE_ROUNDS = 6
 """Most solve-and-relinearise rounds per outlier round (each is one ``least_squares`` call)."""
 
+SCALE_UNIT = 1e-4
+"""Unit of the print-scale unknown (a relative factor): 0.01 %, the order of a good print's error."""
+
 OUTLIER_FLOOR_PX = 0.05
 """Views below this RMS are never outliers, px (the MAD of very clean data is tiny)."""
 
@@ -177,6 +180,9 @@ class IdentificationResult:
     iterations: int = 0
     seconds: float = 0.0
     cpu_seconds: float = 0.0
+    target_scale: float = 1.0
+    """The print-scale factor on the views' object points (1 unless ``estimate_scale``)."""
+    sigma_target_scale: float | None = None
 
 
 class _Problem:
@@ -190,6 +196,7 @@ class _Problem:
         datums0: Sequence[np.ndarray],
         camera0: Camera,
         estimate_intrinsics: bool,
+        scale0: float | None = None,
     ) -> None:
         self.model, self.views = model, list(views)
         self.indices = np.asarray(indices, dtype=int)
@@ -198,13 +205,23 @@ class _Problem:
         self.datums0 = [np.asarray(T, float) for T in datums0]
         self.camera0, self.estimate_intrinsics = camera0, estimate_intrinsics
         self.n_robot = len(self.indices)
-        self.n = self.n_robot + 6 + 6 * len(self.datums0) + (8 if estimate_intrinsics else 0)
+        # The marker's print scale (a factor on the views' object points): estimated when scale0
+        # is given (one unknown after the datums, in units of SCALE_UNIT), else held at 1.
+        self.scale0 = scale0
+        self.n_scale = 0 if scale0 is None else 1
+        self.n = self.n_robot + 6 + 6 * len(self.datums0) + self.n_scale + (8 if estimate_intrinsics else 0)
         # The intrinsics are unknowns in their own units; scale them so that the solver's steps are
         # comparable (px for fx..cy, 1e-3 for the distortion coefficients).
         self.k_scale = np.array([1.0, 1.0, 1.0, 1.0, 1e-3, 1e-3, 1e-3, 1e-3])
         self.seeds = [v.seed if v.seed is not None else model.nominal.forward(v.q) for v in self.views]
         self.prior_weight: np.ndarray | None = None
         """(r,) px per m (or rad) of each estimated parameter's prior row, or None (no prior)."""
+
+    def scale(self, x: np.ndarray) -> float:
+        """The print-scale factor at ``x`` (1 when not estimated)."""
+        if self.scale0 is None:
+            return 1.0
+        return self.scale0 * (1.0 + SCALE_UNIT * float(x[self.n_robot + 6 + 6 * len(self.datums0)]))
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], Camera]:
         r = self.n_robot
@@ -238,8 +255,10 @@ class _Problem:
         T_C_T = T_C_B @ np.array(datums)[datum_of]
         counts = [len(self.views[k].object_points) for k in views]
         owner = np.repeat(np.arange(len(views)), counts)  # view (position in `views`) of each point
-        P = np.vstack([self.views[k].object_points for k in views])
-        p_C = np.einsum("nij,nj->ni", T_C_T[owner, :3, :3], P) + T_C_T[owner, :3, 3]
+        scale = self.scale(x)
+        P = np.vstack([self.views[k].object_points for k in views]) * scale
+        RP = np.einsum("nij,nj->ni", T_C_T[owner, :3, :3], P)
+        p_C = RP + T_C_T[owner, :3, 3]
         pixels, dpix_dp, dpix_dk = project(p_C, camera)
         residual = (pixels - np.vstack([self.views[k].image_points for k in views])).ravel()
         prior = None
@@ -269,6 +288,10 @@ class _Problem:
             c = r + 6 + 6 * int(j)
             G[i, :, c : c + 6] = adjoint(T_C_B[i])
         jac = dpix_deps @ G[owner]  # (N, 2, n)
+        if self.scale0 is not None:
+            # p_C = R s P + t: d p_C / d x_s = R P (s0 SCALE_UNIT / s), the current s already in RP.
+            c = r + 6 + 6 * len(self.datums0)
+            jac[:, :, c] = np.einsum("nij,nj->ni", dpix_dp, RP) * (self.scale0 * SCALE_UNIT / scale)
         if self.estimate_intrinsics:
             jac[:, :, -8:] = dpix_dk * self.k_scale
         jac = jac.reshape(-1, self.n)
@@ -280,7 +303,8 @@ class _Problem:
 
     def rebased(self, x: np.ndarray) -> _Problem:
         delta, X, datums, camera = self.unpack(x)
-        out = _Problem(self.model, [], self.indices, delta, X, datums, camera, self.estimate_intrinsics)
+        scale0 = None if self.scale0 is None else self.scale(x)
+        out = _Problem(self.model, [], self.indices, delta, X, datums, camera, self.estimate_intrinsics, scale0)
         out.views, out.seeds, out.prior_weight = self.views, self.seeds, self.prior_weight
         return out
 
@@ -309,6 +333,7 @@ def identify(
     outlier_rounds: int = 3,
     prior_sigma: np.ndarray | None = None,
     pixel_sigma: float = 0.02,
+    estimate_scale: bool = False,
 ) -> IdentificationResult:
     """Estimate the robot parameters ``parameters`` with X, the datum poses (and the intrinsics).
 
@@ -329,11 +354,18 @@ def identify(
             views do not cover (the drilling poses lie partly outside them). Each prior is one
             extra residual ``pixel_sigma · delta_i / prior_sigma_i`` (px).
         pixel_sigma: the image noise the prior rows are weighed against, px.
+        estimate_scale: also estimate the marker's print scale, a factor on every view's object
+            points (their start is the self-calibration's scale). The self-calibration takes the
+            scale from the NOMINAL robot's motion, which the robot's own errors bias (0.12 % at
+            0.5 mm RMS, station 0 seed 0: 0.36 mm of depth at 0.3 m); here the strut encoders'
+            metric motion through the identified model fixes it.
     """
     start, cpu_start = time.perf_counter(), time.process_time()
     indices = [PARAMETER_NAMES.index(n) for n in parameters]
     delta0 = np.zeros(len(PARAMETERS)) if delta0 is None else np.asarray(delta0, float)
-    problem = _Problem(model, views, indices, delta0, X0, datums0, camera0, estimate_intrinsics)
+    problem = _Problem(
+        model, views, indices, delta0, X0, datums0, camera0, estimate_intrinsics, 1.0 if estimate_scale else None
+    )
     if prior_sigma is not None and indices:
         problem.prior_weight = pixel_sigma / np.asarray(prior_sigma, dtype=float)[indices]
     active = list(range(len(views)))
@@ -387,6 +419,8 @@ def identify(
     unit[: problem.n_robot] = problem.scales
     if estimate_intrinsics:
         unit[-8:] = problem.k_scale
+    if estimate_scale:
+        unit[problem.n_robot + 6 + 6 * len(datums0)] = SCALE_UNIT
     cov = cov_scaled * np.outer(unit, unit)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     r = problem.n_robot
@@ -405,6 +439,8 @@ def identify(
         sigma_datums=std[r + 6 : r + 6 + 6 * D].reshape(D, 6),
         camera=problem.camera0,
         sigma_intrinsics=std[-8:] if estimate_intrinsics else None,
+        target_scale=problem.scale(np.zeros(problem.n)),
+        sigma_target_scale=float(std[r + 6 + 6 * D]) if estimate_scale else None,
         rms_px=float(np.sqrt(np.mean(res[: sum(2 * len(views[k].object_points) for k in active)] ** 2))),
         view_rms_px={views[k].name or str(k): v for k, v in rms_all.items()},
         outliers=tuple(outliers),
@@ -423,20 +459,22 @@ def predict_views(
     poses = model.tool_poses(np.array([v.q for v in views]), result.delta, seeds=[v.seed for v in views])
     for view, T_B_E in zip(views, poses, strict=True):
         T_C_T = np.linalg.inv(result.X) @ np.linalg.inv(T_B_E) @ result.T_B_T[view.datum]
-        p_C = view.object_points @ T_C_T[:3, :3].T + T_C_T[:3, 3]
+        p_C = (view.object_points * result.target_scale) @ T_C_T[:3, :3].T + T_C_T[:3, 3]
         pixels, _, _ = project(p_C, result.camera)
         out.append((T_C_T, float(np.sqrt(np.mean((pixels - view.image_points) ** 2)))))
     return out
 
 
-def fit_view_pose(view: View, camera: Camera, T_C_T0: np.ndarray) -> np.ndarray:
+def fit_view_pose(view: View, camera: Camera, T_C_T0: np.ndarray, scale: float = 1.0) -> np.ndarray:
     """The marker pose ``T_C_T`` (4x4, m) that this view's pixels alone give through ``camera``,
     from the start ``T_C_T0`` (e.g. the prediction): the measured pose a prediction is compared
     with, in the same intrinsics (a PnP in other intrinsics differs by their depth scale)."""
 
+    points = view.object_points * scale  # the print scale the prediction used
+
     def residual(x: np.ndarray) -> np.ndarray:
         T = _exp(x) @ T_C_T0
-        p_C = view.object_points @ T[:3, :3].T + T[:3, 3]
+        p_C = points @ T[:3, :3].T + T[:3, 3]
         return (project(p_C, camera)[0] - view.image_points).ravel()
 
     sol = least_squares(residual, np.zeros(6), method="lm", xtol=1e-14, ftol=1e-14)
