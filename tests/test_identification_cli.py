@@ -64,12 +64,21 @@ def test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot(robot_calib
     worst = {m: max(h["rms_px"] for h in doc["held_out"] if h["model"] == m) for m in held}
     assert worst["identified"] < 0.5 * worst["without_identification"]  # measured 0.025 vs 0.116 px
     # Holes scored from the simulator's truth through the true robot under the drilling load.
-    # In the plate's plane (x, y of B) identification cuts the error (measured 0.14 / 0.11 mm
-    # against 0.12 / 0.73 mm); along the drill (z) neither reaches: the true tool is 1.19 mm
-    # shorter than the controller's (L_t), which no camera on the spindle can see (0.90 vs 1.07 mm).
+    # In the plate's plane (x, y of B) identification cuts the error (measured 0.13 / 0.20 mm
+    # against 0.23 / 0.73 mm at 16 views). Along the drill (z) neither can reach: the true tool is
+    # 1.19 mm shorter than the controller's (L_t), which no camera on the spindle sees; with the
+    # print scale estimated with the robot, the identified z error IS that tool-length error
+    # (1.187 mm; the nominal robot's 1.067 mm is it, partly cancelled by the robot's other errors).
+    from app.station.cell_errors import draw_cell_errors
+    from app.station.identify import uncalibrated_levels
+    from robot.params import default_params
+
     identified_mm, without_mm = _holes(printed, "identified"), _holes(printed, "without_identification")
     assert max(identified_mm[1:3]) < 0.5 * max(without_mm[1:3])
     assert identified_mm[0] == max(identified_mm[1:])
+    true_robot = draw_cell_errors(uncalibrated_levels(), 0).robot
+    tool_length_error_mm = abs(true_robot.params.geometry.L_t - default_params().geometry.L_t) * 1e3
+    assert abs(identified_mm[3] - tool_length_error_mm) < 0.05
 
 
 def test_compensate_through_the_robot_calibration(robot_calibration, tmp_path: Path, capsys) -> None:
