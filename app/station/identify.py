@@ -63,7 +63,7 @@ from robot.kinematics import JointState, TriMule
 from vision.camera import PAPER_CAMERA, CameraModel
 from vision.exceptions import VisionError
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
-from vision.pose import measure_marker
+from vision.pose import PoseLimits, measure_marker
 
 if TYPE_CHECKING:
     from app.station.scenario import Scenario
@@ -426,6 +426,18 @@ LOCATE_DISTANCE = 0.32
 ±0.18 m, room for the ~20 mm the nominal datum is off by)."""
 
 
+LOCATE_LIMITS = PoseLimits(
+    max_rms_px=5.0,
+    max_residual_px=15.0,
+    max_std_rotation_rad=math.radians(2.0),
+    max_std_translation_m=5e-3,
+)
+"""Pose acceptance of the square-on locating view: it only has to place the datum to plan around
+(a few mm); its PIXELS join the fit, where the pose's own uncertainty plays no part. The
+measuring limits refused it as ambiguous in 8 of 18 uncalibrated study case-trials (0.05–0.09°
+1-σ at 0.32 m square-on against 0.05°); the planar twin is still refused."""
+
+
 def locate_datums(
     station_sim: SimStation,
     station: int,
@@ -450,7 +462,7 @@ def locate_datums(
         station_sim.set_joints(plan.joints)
         capture = station_sim.capture()
         try:
-            measured = measure_marker(capture.rgb, camera, layout=layout)
+            measured = measure_marker(capture.rgb, camera, layout=layout, limits=LOCATE_LIMITS)
         except VisionError as exc:
             raise StationError(f"station {station}: datum {datum} not found in its locating view ({exc})") from None
         poses.append(capture.T_B_E @ X0 @ measured.pose.T_C_T)
