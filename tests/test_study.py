@@ -285,4 +285,13 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
             assert "dask" in where
             [remote] = run_all(executor, [spec], quiet=True)
     local = run_trial(spec)
-    assert [r.as_dict() for r in remote.rows] == [r.as_dict() for r in local.rows]
+    # Every method but the robot identification is bit-identical. The identification's
+    # least_squares and SVD run in threaded BLAS, whose summation order follows the worker's thread
+    # count (threads_per_worker=1 here): measured 1.6e-8 relative on ours' hole error.
+    for a, b in zip(remote.rows, local.rows, strict=True):
+        if a.method != "ours":
+            assert a.as_dict() == b.as_dict()
+            continue
+        assert (a.trial, a.case, a.failure) == (b.trial, b.case, b.failure)
+        assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-7)
+        assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-7)
