@@ -15,16 +15,19 @@ tip), C (camera). Metres and radians; seconds for time.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from app.pipeline.robot_calibration import (
+    ROBOT_CALIBRATION_FORMAT,
+    ROBOT_CALIBRATION_VERSION,
+)
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
 from app.station.planning import (
@@ -38,7 +41,6 @@ from app.station.planning import (
 from app.system.files import write_json_atomic
 from app.teleop.config import TeleopConfig
 from robot.errors import UnreachableError
-from robot.identification.compensate import compensated_joints
 from robot.identification.estimate import (
     INTRINSIC_NAMES,
     Camera,
@@ -59,16 +61,19 @@ from robot.identification.selection import Selection, select_d_optimal
 from robot.job import drilling_trajectory
 from robot.kinematics import JointState, TriMule
 from vision.camera import PAPER_CAMERA, CameraModel
-from vision.exceptions import CalibrationFileError, VisionError
+from vision.exceptions import VisionError
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
-from vision.pose import measure_marker
+from vision.pose import PoseLimits, measure_marker
 
 if TYPE_CHECKING:
     from app.station.scenario import Scenario
-    from app.station.station import SimStation
+    from app.station.station import GroundTruth, SimStation
 
 MAX_VIEWS = 40
 """At most this many identification images per station (the issue's budget)."""
+
+MIN_VIEWS = 12
+"""At least this many (2 locating views and 10 D-optimal ones, as `TRANSFER_VIEWS`)."""
 
 WORKPIECE_CLEARANCE = 0.02
 """The tool tip must stay at least this far in front of the plate face, m."""
@@ -421,6 +426,18 @@ LOCATE_DISTANCE = 0.32
 ±0.18 m, room for the ~20 mm the nominal datum is off by)."""
 
 
+LOCATE_LIMITS = PoseLimits(
+    max_rms_px=5.0,
+    max_residual_px=15.0,
+    max_std_rotation_rad=math.radians(2.0),
+    max_std_translation_m=5e-3,
+)
+"""Pose acceptance of the square-on locating view: it only has to place the datum to plan around
+(a few mm); its PIXELS join the fit, where the pose's own uncertainty plays no part. The
+measuring limits refused it as ambiguous in 8 of 18 uncalibrated study case-trials (0.05–0.09°
+1-σ at 0.32 m square-on against 0.05°); the planar twin is still refused."""
+
+
 def locate_datums(
     station_sim: SimStation,
     station: int,
@@ -445,13 +462,133 @@ def locate_datums(
         station_sim.set_joints(plan.joints)
         capture = station_sim.capture()
         try:
-            measured = measure_marker(capture.rgb, camera, layout=layout)
+            measured = measure_marker(capture.rgb, camera, layout=layout, limits=LOCATE_LIMITS)
         except VisionError as exc:
             raise StationError(f"station {station}: datum {datum} not found in its locating view ({exc})") from None
         poses.append(capture.T_B_E @ X0 @ measured.pose.T_C_T)
         pixels = measured.detection.centres_ideal_px - measured.pose.eccentricity_px
         views.append(View(plan.joints.actuated, datum, points, pixels, f"locate{datum}", plan.joints))
     return (poses[0], poses[1]), tuple(views)
+
+
+class PosingCell(Protocol):
+    """What the identification needs of a cell: the controller's nominal kinematics, joint moves,
+    captures (a `SimStation`, or the study's truth-free `app.study.cell.Controller`)."""
+
+    @property
+    def robot(self) -> TriMule: ...
+
+    def set_joints(self, joints: JointState) -> None: ...
+
+    def capture(self) -> Any: ...
+
+
+@dataclass(frozen=True)
+class StationIdentificationViews:
+    """The measured identification images of one station, ready for `fit_identification`.
+
+    Attributes:
+        station: the station index.
+        views: the locating views, then the D-optimal tour's accepted views (joints and pixels).
+        datums_B: both datums' poses in B located from the locating views (4x4, m), the fit's start.
+        identifiable: the robot parameters the QR reduction keeps for the candidate set.
+        images: images taken (locating + tour, refused ones included).
+        refused: (candidate index, reason) of the tour images the detector refused.
+        robot_seconds: robot time of the locating moves and the tour at the speed caps, s.
+        planning_seconds, detection_seconds: compute time of the plan and of detection + PnP, s.
+    """
+
+    station: int
+    views: tuple[View, ...]
+    datums_B: tuple[np.ndarray, np.ndarray]
+    identifiable: tuple[str, ...]
+    images: int
+    refused: tuple[tuple[int, str], ...]
+    robot_seconds: float
+    planning_seconds: float
+    detection_seconds: float
+
+
+def capture_identification_views(
+    cell: PosingCell,
+    station: int,
+    X0: np.ndarray,
+    camera: CameraModel,
+    *,
+    layout: MarkerLayout = DEFAULT_LAYOUT,
+    count: int = MAX_VIEWS,
+    model: IdentificationModel | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> StationIdentificationViews:
+    """Locate both datums (one view each), plan ``count - 2`` D-optimal views around them, visit,
+    capture and measure each (`locate_datums`, `plan_identification`, `observe_station`).
+
+    Args:
+        cell: the parked cell (its carriage at ``station``).
+        X0, camera, layout: the current calibration (hand-eye, self-calibrated intrinsics, the
+            marker at its calibrated print scale).
+
+    Raises:
+        StationError: a datum is not found, or no tour view of one is accepted.
+    """
+    model = model or IdentificationModel()
+    datums, locate = locate_datums(cell, station, X0, camera, layout=layout)  # type: ignore[arg-type]
+    plan = plan_identification(
+        station, X0, count=count - len(locate), camera=camera, layout=layout, datums_B=datums, model=model
+    )
+    if progress:
+        progress(
+            f"pose set: {len(plan.chosen)} of {len(plan.candidates)} candidates, "
+            f"{len(plan.reduction.identifiable)} identifiable parameters, robot {plan.robot_seconds:.0f} s"
+        )
+    observed = observe_station(cell, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)  # type: ignore[arg-type]
+    locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
+    tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
+    return StationIdentificationViews(
+        station=station,
+        views=tuple(locate) + tuple(observed.views),
+        datums_B=datums,
+        identifiable=tuple(plan.reduction.identifiable),
+        images=len(locate) + len(plan.chosen),
+        refused=observed.refused,
+        robot_seconds=robot_seconds(locate_poses + tour),
+        planning_seconds=plan.planning_seconds,
+        detection_seconds=observed.seconds,
+    )
+
+
+def identification_prior() -> np.ndarray:
+    """(n,) prior σ of every parameter error (`PRIOR_LENGTH_M`, `PRIOR_ANGLE_RAD`), m and rad."""
+    return np.array([PRIOR_LENGTH_M if p.kind == "length" else PRIOR_ANGLE_RAD for p in PARAMETERS])
+
+
+def fit_identification(
+    views: Sequence[View],
+    identifiable: Sequence[str],
+    X0: np.ndarray,
+    datums_B: Sequence[np.ndarray],
+    camera: CameraModel,
+    *,
+    model: IdentificationModel | None = None,
+) -> IdentificationResult:
+    """The joint estimate as ``trimule calibrate --robot`` runs it: the identifiable robot
+    parameters (MAP, prior `identification_prior`), X, both datum poses, the marker's print scale
+    and the intrinsics refined on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the
+    outlier loop. The scale matters most: taken from the self-calibration (the nominal robot's
+    motion) it was 0.12 % off at station 0 seed 0, and the holes 0.33 mm deep off with it; estimated
+    here 0.016 mm (tool length and A zero set right, `app.study.identify_sources`)."""
+    return identify(
+        model or IdentificationModel(),
+        list(views),
+        tuple(identifiable),
+        X0,
+        list(datums_B),
+        ideal_camera_of(camera),
+        f_scale_px=0.1,
+        prior_sigma=identification_prior(),
+        estimate_intrinsics=True,
+        estimate_scale=True,
+    )
 
 
 # --------------------------------------------------------------------------- trimule calibrate --robot
@@ -466,9 +603,6 @@ with both; 0.159, 0.244, 0.135, 0.128 mm without identification."""
 PRIOR_ANGLE_RAD = 5e-4
 """Prior σ of each angle-parameter error (rad), ≈ PRIOR_LENGTH_M over a 1 m lever."""
 
-ROBOT_CALIBRATION_FORMAT = "trimule-robot-calibration"
-ROBOT_CALIBRATION_VERSION = 1
-
 
 def uncalibrated_levels() -> ErrorLevels:
     """DESIGN.md's profile ``uncalibrated``: the realistic levels with ``robot_geometric_rms_mm = 0.5``."""
@@ -482,7 +616,8 @@ class RobotCalibrationRun:
 
     Attributes:
         document: the ``robot_calibration.json`` content.
-        hole_error_mm: truth-scored worst in-plane hole error of the drill waypoints, mm, per
+        hole_error_mm: truth-scored worst-axis hole error (axes of B, the study's metric; drill
+            poses executed by the true robot under the drilling load), mm, per
             method ``"identified"`` and ``"without_identification"`` (same views, X and datums
             re-fitted, nominal robot).
         normality_deg: the same for the tool axis against the plate normal, deg.
@@ -491,26 +626,33 @@ class RobotCalibrationRun:
     document: dict[str, Any]
     hole_error_mm: dict[str, float]
     normality_deg: dict[str, float]
+    hole_axes_mm: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """Per method, the worst error over the holes along each axis of B (x, y, z; z is the
+    drilling direction), mm."""
     held_out_station: dict[str, Any] | None = None
     """With ``held_out_station``: the parameters identified here used at another station (truth-scored)."""
 
 
 def _hole_errors(
-    model: IdentificationModel, result: IdentificationResult, errors: CellErrors, T_T_Btrue: np.ndarray, station: int
-) -> tuple[float, float]:
-    """Worst in-plane error (mm) and normality (deg) of the drill waypoints when the compensated
-    joints (through ``result``) are executed by the true robot (geometry only, no repeatability)."""
-    worst_mm, worst_deg, C = 0.0, 0.0, None
-    for waypoint in drilling_trajectory(station):
-        if waypoint.kind != "drill":
-            continue
-        goal = result.T_B_T[0] @ waypoint.T_T_E
-        target = compensated_joints(model, result.delta, goal[:3, 3], goal[:3, 2], C_previous=C)
-        C = target.joints.C
-        T_T_E = T_T_Btrue @ errors.robot.tool_pose(target.joints.actuated, seed=target.joints)
-        worst_mm = max(worst_mm, float(np.max(np.abs(T_T_E[:2, 3] - waypoint.T_T_E[:2, 3]))) * 1e3)
-        worst_deg = max(worst_deg, math.degrees(math.acos(min(1.0, float(T_T_E[2, 2])))))
-    return worst_mm, worst_deg
+    result: IdentificationResult, truth: GroundTruth, station: int, model: IdentificationModel
+) -> tuple[float, float, tuple[float, float, float]]:
+    """Worst-axis hole error (mm, axes of B) and normality (deg) when the station's drilling path is
+    compensated through ``result`` and executed by the TRUE robot under the drilling load
+    (`app.station.scoring.score_path`: compliance under the head's weight and the thrust, backlash
+    from the last measuring view, thermal drift to the drilling time, repeatability, encoders).
+
+    The path: M, the best fit of both identified datum poses onto the job's (`fit_to_job`), moves
+    the nominal path; the joint targets come through the identified model
+    (`through_identified_robot`; the nominal robot when ``result.delta`` is zero)."""
+    from app.pipeline.compensate import fit_to_job, theoretical_trajectory, through_identified_robot
+    from app.pipeline.job import station_job
+    from app.station.scoring import score_path
+
+    M = fit_to_job(station_job(station), list(enumerate(result.T_B_T)), DEFAULT_LAYOUT.points_3d).M
+    commanded, _ = through_identified_robot(M @ theoretical_trajectory(station)[1], result.delta, model)
+    score = score_path(station, commanded, truth)
+    axes = np.max(np.array([h.after_mm for h in score.holes]), axis=0)
+    return float(np.max(axes)), score.orientation_after_deg, (float(axes[0]), float(axes[1]), float(axes[2]))
 
 
 def calibrate_robot_in_station(
@@ -521,18 +663,22 @@ def calibrate_robot_in_station(
     count: int = MAX_VIEWS,
     progress: Callable[[str], None] = print,
     held_out_station: int | None = None,
+    errors: CellErrors | None = None,
 ) -> RobotCalibrationRun:
     """Self-calibrate the camera (the current routine), then identify the robot at ``station``.
+
+    ``errors``: a drawn cell to use instead of ``draw_cell_errors(levels, seed)`` (diagnostics).
 
     Images: 2 locating views plus at most ``count - 2`` D-optimal views (``count`` ≤ 40).
     ``held_out_station``: also carry the identified parameters to that station (`transfer_to_station`).
     """
     from app.station.calibration import T_E_C_DESIGN, collect_and_solve
     from app.station.calibration import plan_views as calibration_views
-    from app.station.station import SimStation, marker_poses_W
+    from app.station.station import SimStation
 
     levels = uncalibrated_levels() if levels is None else levels
-    errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
+    if errors is None:
+        errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
     model = IdentificationModel()
     with SimStation(station, seed=seed, errors=errors) as sim:
         progress("hand-eye self-calibration (the current routine) ...")
@@ -540,6 +686,7 @@ def calibrate_robot_in_station(
         X0 = selfcal.X
         camera = selfcal.camera or sim.camera
         layout = DEFAULT_LAYOUT
+        layout_scale = selfcal.joint.target_scale if selfcal.joint is not None else 1.0
         if selfcal.joint is not None and selfcal.joint.target_scale != 1.0:
             layout = scaled_layout(DEFAULT_LAYOUT, selfcal.joint.target_scale)
         datums, locate = locate_datums(sim, station, X0, camera, layout=layout)
@@ -556,22 +703,10 @@ def calibrate_robot_in_station(
     held = [v for i, v in enumerate(observed.views) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
     held_names = {v.name for v in held}
     views = list(locate) + [v for v in observed.views if v.name not in held_names]
-    est_camera = ideal_camera_of(camera)
-    prior = np.array([PRIOR_LENGTH_M if p.kind == "length" else PRIOR_ANGLE_RAD for p in PARAMETERS])
-    result = identify(
-        model,
-        views,
-        plan.reduction.identifiable,
-        X0,
-        datums,
-        est_camera,
-        f_scale_px=0.1,
-        prior_sigma=prior,
-        estimate_intrinsics=True,
-    )
+    result = fit_identification(views, plan.reduction.identifiable, X0, datums, camera, model=model)
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds
-    without = identify(model, views, (), X0, datums, est_camera, f_scale_px=0.1)
+    without = identify(model, views, (), X0, datums, ideal_camera_of(camera), f_scale_px=0.1)
     # Robot time: the locating moves (from the first to the second datum) and the tour, at the caps.
     locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
     tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
@@ -579,16 +714,15 @@ def calibrate_robot_in_station(
 
     hole: dict[str, float] = {}
     normal: dict[str, float] = {}
-    if errors is not None and errors.robot is not None:
-        T_T_Btrue = np.linalg.inv(marker_poses_W()[(station, 0)]) @ truth.T_W_B_true
-        for name, fit in (("identified", result), ("without_identification", without)):
-            hole[name], normal[name] = _hole_errors(model, fit, errors, T_T_Btrue, station)
+    axes: dict[str, tuple[float, float, float]] = {}
+    for name, fit in (("identified", result), ("without_identification", without)):
+        hole[name], normal[name], axes[name] = _hole_errors(fit, truth, station, model)
 
     held_out = []
     for label, fit in (("identified", result), ("without_identification", without)):
         for view, (T_C_T, rms) in zip(held, predict_views(model, fit, held), strict=True):
             # Measured: the view's own pose in the same intrinsics as the prediction.
-            T_meas = fit_view_pose(view, fit.camera, T_C_T)
+            T_meas = fit_view_pose(view, fit.camera, T_C_T, fit.target_scale)
             d = np.linalg.inv(T_meas) @ T_C_T
             held_out.append(
                 {
@@ -632,6 +766,10 @@ def calibrate_robot_in_station(
         "sigma_intrinsics": dict(
             zip(INTRINSIC_NAMES, (result.sigma_intrinsics if result.sigma_intrinsics is not None else []), strict=False)
         ),
+        "target_scale": layout_scale * result.target_scale,
+        "sigma_target_scale": result.sigma_target_scale,
+        "target_scale_note": "the marker's print scale estimated with the robot (the self-calibration's, "
+        "taken from the nominal robot's motion, is the start)",
         "reprojection_rms_px": result.rms_px,
         "views_used": [
             {"name": v.name, "datum": v.datum, "joints": [float(x) for x in v.q], "rms_px": result.view_rms_px[v.name]}
@@ -654,7 +792,7 @@ def calibrate_robot_in_station(
         },
         "without_identification_rms_px": without.rms_px,
     }
-    return RobotCalibrationRun(document, hole, normal, transfer)
+    return RobotCalibrationRun(document, hole, normal, hole_axes_mm=axes, held_out_station=transfer)
 
 
 TRANSFER_VIEWS = 12
@@ -677,7 +815,7 @@ def transfer_to_station(
     `TRANSFER_VIEWS` images with the robot held at the identified parameters, and with the
     nominal robot; the holes are scored from the simulator's truth (same robot, that station's D).
     Also the full identification at that station from the same images, for reference."""
-    from app.station.station import SimStation, marker_poses_W
+    from app.station.station import SimStation
 
     with SimStation(station, seed=seed, errors=errors) as sim:
         datums, locate = locate_datums(sim, station, identified.X, camera, layout=layout)
@@ -692,10 +830,9 @@ def transfer_to_station(
         "transferred": identify(model, views, (), identified.X, datums, cam, delta0=identified.delta, f_scale_px=0.1),
         "nominal": identify(model, views, (), identified.X, datums, cam, f_scale_px=0.1),
     }
-    T_T_Btrue = np.linalg.inv(marker_poses_W()[(station, 0)]) @ truth.T_W_B_true
     out: dict[str, Any] = {"station": station, "images": len(locate) + len(plan.chosen), "methods": {}}
     for name, fit in fits.items():
-        hole, normal = _hole_errors(model, fit, errors, T_T_Btrue, station)
+        hole, normal, _ = _hole_errors(fit, truth, station, model)
         out["methods"][name] = {"hole_error_mm": hole, "normality_deg": normal, "rms_px": fit.rms_px}
         progress(
             f"  held-out station {station} ({out['images']} images), {name}: worst axis {hole:.4f} mm, "
@@ -711,8 +848,11 @@ def run_calibrate_robot(
     station: int = 0,
     scenario: Scenario | None = None,
     held_out_station: int | None = None,
+    views: int = MAX_VIEWS,
 ) -> RobotCalibrationRun:
-    """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically."""
+    """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically.
+
+    ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
@@ -723,7 +863,11 @@ def run_calibrate_robot(
         station = scenario.station
     if held_out_station is not None and held_out_station == station:
         raise StationError(f"--held-out-station {held_out_station}: must differ from the station identified at")
-    run = calibrate_robot_in_station(station=station, seed=seed, levels=levels, held_out_station=held_out_station)
+    if not MIN_VIEWS <= views <= MAX_VIEWS:
+        raise StationError(f"--views {views}: expected {MIN_VIEWS}..{MAX_VIEWS} identification images")
+    run = calibrate_robot_in_station(
+        station=station, seed=seed, levels=levels, held_out_station=held_out_station, count=views
+    )
     doc = run.document
     parts = doc["compute_seconds_parts"]
     print(
@@ -748,70 +892,10 @@ def run_calibrate_robot(
         print(f"  rejected {item['name']}: {item['reason']}")
     for name in run.hole_error_mm:
         print(
-            f"  holes (simulator truth), {name}: worst axis {run.hole_error_mm[name]:.4f} mm, "
+            f"  holes (simulator truth), {name}: worst axis {run.hole_error_mm[name]:.4f} mm "
+            f"(x/y/z of B {'/'.join(f'{v:.4f}' for v in run.hole_axes_mm[name])}; z is along the drill), "
             f"normality {run.normality_deg[name]:.4f} deg"
         )
     write_json_atomic(out, doc)
     print(f"wrote {out}")
     return run
-
-
-@dataclass(frozen=True)
-class LoadedRobotCalibration:
-    """A ``robot_calibration.json`` as the pipeline uses it.
-
-    Attributes:
-        delta: (n,) parameter errors in `robot.identification.model.PARAMETERS` order (m, rad),
-            zero for those not identified.
-        sigma: (n,) their σ (NaN where not identified).
-        station: the station it was identified at.
-        unidentifiable: names the file lists as unidentifiable.
-    """
-
-    delta: np.ndarray
-    sigma: np.ndarray
-    station: int
-    unidentifiable: tuple[str, ...]
-
-
-def load_robot_calibration(path: str | Path) -> LoadedRobotCalibration:
-    """Read and check a robot calibration file; raises `CalibrationFileError` naming the file and key."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationFileError(
-            f"{p}: no such robot calibration file (trimule calibrate --robot writes one)"
-        ) from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise CalibrationFileError(f"{p}: cannot read as JSON ({str(exc)[:120]})") from None
-    if not isinstance(doc, dict) or doc.get("format") != ROBOT_CALIBRATION_FORMAT:
-        raise CalibrationFileError(f"{p}: format: expected {ROBOT_CALIBRATION_FORMAT!r}")
-    if doc.get("version") != ROBOT_CALIBRATION_VERSION:
-        raise CalibrationFileError(f"{p}: version: expected {ROBOT_CALIBRATION_VERSION}, got {doc.get('version')!r}")
-    params = doc.get("parameters")
-    if not isinstance(params, dict):
-        raise CalibrationFileError(f"{p}: parameters: must be an object")
-    delta = np.zeros(len(PARAMETERS))
-    sigma = np.full(len(PARAMETERS), math.nan)
-    for name, entry in params.items():
-        if name not in PARAMETER_NAMES:
-            raise CalibrationFileError(f"{p}: parameters.{name}: not a parameter of the identification model")
-        if not isinstance(entry, dict):
-            raise CalibrationFileError(f"{p}: parameters.{name}: must be an object with value and sigma")
-        for key in ("value", "sigma"):
-            v = entry.get(key)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise CalibrationFileError(f"{p}: parameters.{name}.{key}: expected a finite number, got {v!r}")
-        # Geometric errors of an assembled robot are sub-centimetre; more is a unit mistake.
-        if abs(entry["value"]) > 0.01:
-            raise CalibrationFileError(f"{p}: parameters.{name}.value: {entry['value']!r} is beyond 0.01 (m or rad)")
-        i = PARAMETER_NAMES.index(name)
-        delta[i], sigma[i] = float(entry["value"]), float(entry["sigma"])
-    station = doc.get("station")
-    if isinstance(station, bool) or not isinstance(station, int):
-        raise CalibrationFileError(f"{p}: station: expected an integer, got {station!r}")
-    unident = doc.get("unidentifiable", [])
-    if not isinstance(unident, list) or not all(isinstance(u, dict) and "name" in u for u in unident):
-        raise CalibrationFileError(f"{p}: unidentifiable: must be a list of objects with a name")
-    return LoadedRobotCalibration(delta, sigma, station, tuple(str(u["name"]) for u in unident))
