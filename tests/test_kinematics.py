@@ -130,8 +130,10 @@ def test_task_jacobian_matches_finite_differences() -> None:
 
 
 def test_singularity_measures() -> None:
-    home = ROBOT.home()
-    assert ROBOT.singularity_measures(home).wrist == pytest.approx(0.0, abs=1e-12)
+    vertical = ROBOT.inverse((0.0, 0.0, 1.75), (0.0, 0.0, 1.0))  # z_P parallel to the tool axis: A = 0
+    assert ROBOT.singularity_measures(vertical).wrist == pytest.approx(0.0, abs=1e-12)
+    # home is kept off the wrist singularity (trimule.toml [home], issue 20): |sin A| = 0.25
+    assert ROBOT.singularity_measures(ROBOT.home()).wrist > 0.2
     tilted = ROBOT.inverse((0.1, 0.1, 1.7), tool_axis_from_angles(math.radians(25), 1.0))
     m = ROBOT.singularity_measures(tilted)
     assert m.wrist > 0.3 and m.planar > 0.1 and m.ups_authority > 0.5

@@ -14,14 +14,17 @@ from app.input.spacemouse import SpaceMouse
 from app.input.transport import FakeHidBackend
 from app.input.vec3 import angle_between, norm, sub
 from app.teleop import TCP_SPEED_CEILING, ManualClock, TeleopConfig, TeleopLoop
+from robot.kinematics import TriMule
 
 FULL = 350
 
 
-def rig(**config):
+def rig(start_joints=None, **config):
     backend, device = FakeHidBackend.single(0x046D, 0xC626)  # SpaceNavigator, split reports
     clock = ManualClock()
-    loop = TeleopLoop(config=TeleopConfig(**config), spacemouse=SpaceMouse(backend), clock=clock)
+    loop = TeleopLoop(
+        config=TeleopConfig(**config), spacemouse=SpaceMouse(backend), clock=clock, start_joints=start_joints
+    )
     return loop, device
 
 
@@ -53,15 +56,20 @@ def test_table_i_axis0_pushes_along_plus_y_axis2_along_minus_z_axis5_nothing():
 
 
 def test_table_i_axes_3_and_4_tilt_the_tool_axis_about_y_and_x():
-    loop, device = rig()
+    # From a vertical tool axis (home is tilted since issue 20): there a turn about x_B or y_B has
+    # no component about the tool axis (the free spin the loop removes), so it keeps the axis's
+    # component along that base axis exactly.
+    vertical = TriMule().inverse((0.0, 0.0, 1.75), (0.0, 0.0, 1.0))
+    loop, device = rig(vertical)
     loop.set_ui_enable(True)
+    k0 = loop.state().tool_axis_B
     s = drive(loop, device, r=(0, FULL, 0), ticks=100)  # (Rx, Ry, Rz): device axis 4 deflected
     # axis 4 -> rotation about +X_B: z turns toward -y
-    assert s.tool_axis_B[1] < -0.05 and abs(s.tool_axis_B[0]) < 1e-6
-    loop2, device2 = rig()
+    assert s.tool_axis_B[1] - k0[1] < -0.05 and abs(s.tool_axis_B[0] - k0[0]) < 1e-6
+    loop2, device2 = rig(vertical)
     loop2.set_ui_enable(True)
     s = drive(loop2, device2, r=(FULL, 0, 0), ticks=100)  # axis 3 -> rotation about +Y_B
-    assert s.tool_axis_B[0] > 0.05 and abs(s.tool_axis_B[1]) < 1e-6
+    assert s.tool_axis_B[0] - k0[0] > 0.05 and abs(s.tool_axis_B[1] - k0[1]) < 1e-6
     assert s.angular_speed <= math.radians(20.0) * (1 + 1e-9)
 
 
