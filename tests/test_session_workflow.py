@@ -134,8 +134,8 @@ def test_workflow_compensates_and_exports(s1_session: Session, cal_path: Path, t
     assert not list(tmp_path.glob(".session-log.json.*"))  # no temp file left behind
     # Auto-align brings the camera to the measuring pose (0.3 m, 30°), and measuring there holds.
     assert "Auto-align done" in s.auto_align(wait=True)
-    T_C_T = s._estimate.measurement.pose.T_C_T  # the capture before alignment was square-on
-    assert math.degrees(math.acos(abs(T_C_T[2, 2]))) < 10.0
+    T_C_T = s._estimate.measurement.pose.T_C_T  # the capture before alignment: at home's tool tilt
+    assert math.degrees(math.acos(abs(T_C_T[2, 2]))) < 15.0  # measured 11.5 deg (home is tilted 12 deg)
     s.capture()
     s.estimate()
     tilt = math.degrees(s._estimate.measurement.pose.tilt_rad)

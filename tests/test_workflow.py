@@ -12,8 +12,10 @@ from vision.exceptions import RefusedView
 
 
 def test_a_look_alike_marker_is_refused_as_the_wrong_datum() -> None:
-    """At station 1's home pose only the plate's second datum is in view: it must not pass for the first."""
+    """At station 1, looking straight down the track's z_B from the home tool tip, only the plate's
+    second datum is in view: it must not pass for the first."""
     with SimStation(1, seed=0) as station:
+        station.set_tool_pose(np.array([0.0, 0.0, 1.75]), np.array([0.0, 0.0, 1.0]), C_previous=0.0)  # not home: tilted
         capture = station.capture()
         truth = station.truth()
     with pytest.raises(RefusedView) as info:
