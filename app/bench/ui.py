@@ -12,23 +12,41 @@ robot sweeps slowly back and forth (a hold-to-jog velocity, as from a SpaceMouse
 is new.
 
 ``ui_image_hz_moving`` is the operator's case (issue 20 item 9): the robot jogs at the full speed
-cap, in the window the operator used (1400x900, the 3D scene redrawn as it moves). Beside it, a
-profile of one frame's way: the server's render + detection + overlay (``ui_server_live_ms``), the
-JPEG encoding and hand-over to viser for every panel (``ui_server_push_ms``), the bytes sent per
-frame (``ui_image_kb``), and the browser's frame interval (``ui_browser_frame_ms``: its
-requestAnimationFrame period, i.e. one 3D redraw plus the image decode, which software WebGL
-dominates).
+cap, in the window the operator used (1400x900, the 3D scene redrawn as it moves). Beside each rate,
+a profile of where the time goes, per camera frame on the server and per second in the browser:
+
+* ``ui_server_render_ms``: the station's render of the frame of a new `LiveView` (MuJoCo, through
+  its render thread); calls that return the cached view of a still robot are not counted (the old
+  ``ui_server_live_ms`` counted them, and its median was one of those near-zero hits);
+* ``ui_server_detect_ms``: the rest of that new `LiveView`: detection, overlay and guidance;
+* ``ui_server_push_ms``: viser's JPEG encoding and hand-over to the websocket, per panel;
+* ``ui_image_kb``: the bytes sent per frame (the transport's load; loopback, so its time is the
+  websocket's share of the browser process, in ``ui_cpu_browser``);
+* ``ui_browser_decode_ms``: the page decoding one frame's JPEG (``img.decode()``, median of 5);
+* ``ui_3d_frames_hz``: 3D frames the page drew per second (WebGL clears of the scene canvas);
+* ``ui_cpu_renderer``, ``ui_cpu_gpu``, ``ui_cpu_browser``, ``ui_cpu_server``: CPU seconds per second
+  of Chromium's renderer (JavaScript, React, decoding, WebGL command encoding), its GPU process
+  (SwiftShader: the 3D redraw's rasterisation and the page's compositing), its browser process and
+  this Python process (render, detection, encoding, the websocket), from ``/proc`` (Linux only);
+* ``ui_load_1min``: the 1-minute load average when the window ended (the machine is shared).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 _COUNT_JS = """() => {
   window.__frames = 0;
-  window.__raf = [];
-  const tick = (t) => { window.__raf.push(t); requestAnimationFrame(tick); };
-  requestAnimationFrame(tick);
+  window.__clears = 0;
+  const canvases = [...document.querySelectorAll('canvas')];
+  const scene = canvases.sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  const gl = scene && (scene.getContext('webgl2') || scene.getContext('webgl'));
+  if (gl && !gl.__counted) {  // three.js clears once per frame it renders
+    const clear = gl.clear.bind(gl);
+    gl.clear = (mask) => { window.__clears += 1; return clear(mask); };
+    gl.__counted = true;
+  }
   const seen = new Set();
   new MutationObserver((records) => {
     for (const r of records) {
@@ -40,6 +58,68 @@ _COUNT_JS = """() => {
     }
   }).observe(document.body, { attributes: true, attributeFilter: ["src"], subtree: true });
 }"""
+
+_DECODE_JS = """async () => {
+  // The camera panel's image as shown now (viser revokes the blob URLs of the frames before it).
+  const shown = [...document.querySelectorAll('img')].sort((a, b) => b.naturalWidth - a.naturalWidth)[0];
+  const times = [];
+  for (let i = 0; i < 5 && shown && shown.src; i++) {
+    const img = new Image();
+    img.src = shown.src;
+    const t = performance.now();
+    try { await img.decode(); } catch (e) { return null; }
+    times.push(performance.now() - t);
+  }
+  times.sort((a, b) => a - b);
+  return times.length ? times[Math.floor(times.length / 2)] : null;
+}"""
+
+
+def _process_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) of this process and of each kind of Chromium child process
+    ("renderer", "gpu-process", "browser", ...), from /proc; empty where /proc is missing."""
+    if not os.path.isdir("/proc"):
+        return {}
+    tick = os.sysconf("SC_CLK_TCK")
+    parent: dict[int, int] = {}
+    cpu: dict[int, float] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(entry)] = int(fields[1])
+        cpu[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
+    me = os.getpid()
+    out = {"server": cpu.get(me, 0.0)}
+
+    def descends(pid: int) -> bool:
+        for _ in range(32):
+            pid = parent.get(pid, 0)
+            if pid == me:
+                return True
+            if pid <= 1:
+                return False
+        return False
+
+    for pid, seconds in cpu.items():
+        if pid == me or not descends(pid):
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                args = f.read().split(b"\0")
+        except OSError:
+            continue
+        if not args or b"chrom" not in args[0] or b"crashpad" in args[0]:
+            continue
+        # Chromium rewrites its children's argv into one space-joined string.
+        words = b" ".join(args).decode(errors="replace").split()
+        kind = next((w[7:] for w in words if w.startswith("--type=")), "browser")
+        out[kind] = out.get(kind, 0.0) + seconds
+    return out
 
 
 def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: float = 0.2) -> dict[str, float]:
@@ -54,16 +134,34 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: floa
     window = 4.0 if quick else 10.0
     app = AppServer(Session(calibration_path=None, spacemouse=False), host="127.0.0.1", port=0)
     live_s: list[float] = []
+    render_s: list[float] = []
     push_s: list[float] = []
     live_view = app.session.live_view
+    feed = app.session.feed
+    read = feed.read
+    last: dict[str, object] = {}  # the last LiveView returned
+
+    render_in_view = [0.0]
+
+    def timed_read():
+        t = time.perf_counter()
+        frame = read()
+        render_in_view[0] += time.perf_counter() - t
+        return frame
 
     def timed_live_view():
+        render_in_view[0] = 0.0
         t = time.perf_counter()
         view = live_view()
-        live_s.append(time.perf_counter() - t)
+        if view is not last.get("view"):  # a new view: render + detection; the cache hits cost nothing
+            live_s.append(time.perf_counter() - t)
+            render_s.append(render_in_view[0])
+            last["view"] = view
         return view
 
-    app.session.live_view = timed_live_view  # the live loop's call, timed (this instance only)
+    # The live loop's calls, timed (this instance only).
+    feed.read = timed_read
+    app.session.live_view = timed_live_view
     try:
         with sync_playwright() as p, chromium_context(p, width=viewport[0], height=viewport[1]) as context:
             page = context.new_page()
@@ -80,28 +178,42 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: floa
             for panel in app.panels():
                 panel.push_seconds = push_s
             page.evaluate(_COUNT_JS)
+            cpu0 = _process_cpu_s()
             pushed0, t0 = app.frames_pushed, time.perf_counter()
             live_s.clear()
+            render_s.clear()
             while time.perf_counter() - t0 < window:
                 phase = int((time.perf_counter() - t0) / 1.0) % 2  # 1 s each way
                 session.teleop.set_jog(linear_B=(speed if phase == 0 else -speed, 0.0, 0.0))
                 time.sleep(0.05)
-            frames, pushed1, t1 = page.evaluate("() => window.__frames"), app.frames_pushed, time.perf_counter()
-            raf = page.evaluate("() => window.__raf")
-            image_bytes = [len(panel.last_jpeg_bytes) for panel in app.panels() if panel.last_jpeg_bytes]
+            frames, clears = page.evaluate("() => [window.__frames, window.__clears]")
+            pushed1, t1 = app.frames_pushed, time.perf_counter()
+            cpu1 = _process_cpu_s()
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             session.teleop.set_jog()
+            decode_ms = page.evaluate(_DECODE_JS)
+            image_bytes = [len(panel.last_jpeg_bytes) for panel in app.panels() if panel.last_jpeg_bytes]
     finally:
         app.stop()
     dt = t1 - t0
-    frame_ms = [b - a for a, b in zip(raf, raf[1:], strict=False)]
-    return {
+    detect_ms = [1e3 * (a - b) for a, b in zip(live_s, render_s, strict=True)]
+    out = {
         "ui_image_hz": round(frames / dt, 2),
         "ui_image_push_hz": round((pushed1 - pushed0) / dt, 2),
-        "ui_server_live_ms": round(1e3 * _median(live_s), 2),
+        "ui_server_render_ms": round(1e3 * _median(render_s), 2),
+        "ui_server_detect_ms": round(_median(detect_ms), 2),
         "ui_server_push_ms": round(1e3 * _median(push_s), 2),
         "ui_image_kb": round(_median(image_bytes) / 1e3, 1),
-        "ui_browser_frame_ms": round(_median(frame_ms), 1),
+        "ui_browser_decode_ms": round(float(decode_ms), 2) if decode_ms is not None else float("nan"),
+        "ui_3d_frames_hz": round(clears / dt, 2),
+        "ui_load_1min": round(load, 2),
     }
+    for kind, key in (("renderer", "ui_cpu_renderer"), ("gpu-process", "ui_cpu_gpu"), ("browser", "ui_cpu_browser")):
+        if kind in cpu1:
+            out[key] = round((cpu1[kind] - cpu0.get(kind, 0.0)) / dt, 3)
+    if "server" in cpu1:
+        out["ui_cpu_server"] = round((cpu1["server"] - cpu0["server"]) / dt, 3)
+    return out
 
 
 def _median(values: list[float]) -> float:
@@ -122,9 +234,9 @@ def bench_ui(quick: bool) -> dict[str, float]:
         ``ui_image_hz_1280x720_dpr05``: 1280x720 with viser's ``?fixedDpr=0.5`` (half-resolution
         3D view, the setting for machines without a GPU);
         ``ui_image_hz_moving``: the operator's case, the robot jogging at the speed cap in a
-        1400x900 window, with its profile (``ui_server_live_ms_moving``, ``ui_server_push_ms_moving``,
-        ``ui_image_kb_moving``, ``ui_browser_frame_ms_moving``; see the module docstring);
-        ``ui_image_target_hz``: the floor the issue sets (15).
+        1400x900 window, with its profile (every figure of the module docstring, suffixed
+        ``_moving``); the profile of the first window under its own names;
+        ``ui_image_target_hz`` / ``ui_image_moving_target_hz``: the floors issue 20 sets (20, 12).
         Empty if Chromium is missing (the bench prints why).
     """
     from app.ui.browser import chromium_path
@@ -135,9 +247,11 @@ def bench_ui(quick: bool) -> dict[str, float]:
     out = _measure(quick, (800, 600), "")
     moving = _measure(quick, (1400, 900), "", speed=1.0)
     out["ui_image_hz_moving"] = moving["ui_image_hz"]
-    for key in ("ui_server_live_ms", "ui_server_push_ms", "ui_image_kb", "ui_browser_frame_ms"):
-        out[f"{key}_moving"] = moving[key]
+    for key, value in moving.items():
+        if key != "ui_image_hz":
+            out[f"{key}_moving"] = value
     out["ui_image_hz_1280x720"] = _measure(quick, (1280, 720), "")["ui_image_hz"]
     out["ui_image_hz_1280x720_dpr05"] = _measure(quick, (1280, 720), "?fixedDpr=0.5")["ui_image_hz"]
-    out["ui_image_target_hz"] = 15.0
+    out["ui_image_target_hz"] = 20.0
+    out["ui_image_moving_target_hz"] = 12.0
     return out

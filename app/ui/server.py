@@ -13,8 +13,15 @@ just after an image; long workflow steps run on the session's step worker.
 Why two rates, out of phase: the browser applies GUI-only message batches (the camera image, text)
 at once, but any batch with a scene update waits for the next 3D frame, and with software WebGL
 (SwiftShader, no GPU) a frame costs tens of ms. Sent together, every image waited for a 3D frame
-and the panel ran at the 3D frame rate. Sent apart, the image is shown on arrival; the scene at
-`SCENE_RATE_HZ` still looks fluid to the operator.
+and the panel ran at the 3D frame rate. Sent apart, the image is shown on arrival.
+
+Why the scene rate is low (issue 20 item 9): viser's client renders on demand, and each scene update
+opens a 250 ms window of continuous 3D frames. While a scene batch waits in its queue for the next
+frame, every message behind it waits too, images included (several images drained in one frame show
+only the last). At 10 scene updates/s the windows overlapped, the browser drew 3D frames without
+pause (167-400 ms each in software WebGL on a loaded machine), a scene batch was always queued,
+and the panel showed one image per 3D frame. Spaced by more than the window plus a frame, a scene
+batch finds the browser idle, is drawn within one display frame, and images flow in between.
 """
 
 from __future__ import annotations
@@ -43,12 +50,15 @@ from app.ui.scene import SceneView  # noqa: E402
 if TYPE_CHECKING:
     from app.session import LiveView
 
-IMAGE_RATE_HZ = 20.0
-"""Cadence of the camera panel (the issue asks for >= 15 Hz in the browser)."""
+IMAGE_RATE_HZ = 25.0
+"""Cadence of the camera panel (issue 20 asks for >= 20 images/s in the browser, >= 12 moving)."""
 
-SCENE_RATE_HZ = 10.0
-"""Most updates per second of the moving 3D parts (robot, carriage, frustum, frames): enough for the
-operator to follow the motion, few enough that a software-WebGL browser keeps up with the image."""
+SCENE_RATE_HZ = 2.0
+"""Most updates per second of the moving 3D parts (robot, carriage, frustum, frames): each update's
+period (500 ms) is longer than viser's 250 ms render window plus a software-WebGL frame, so a scene
+batch never waits behind a frame in progress (module docstring). The last pose of a move is always
+drawn (the loop sends whenever the drawn pose differs); from the default view the robot moves a few
+pixels between updates during a jog."""
 
 SCENE_AFTER_IMAGE_S = 0.02
 """Delay of a scene update after an image push: longer than viser's 1/60 s batching window, so the
