@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from app.ui.panel import Mirror
-from app.ui.preview import AUTO_MAX_DRAWN_M, build, dashed, factor_value, hole_errors
+from app.ui.preview import AUTO_MAX_DRAWN_M, AUTO_MAX_INTO_PLATE_M, build, dashed, factor_value, hole_errors
 
 
 def _preview(err_unc_m: float, err_comp_m: float):
@@ -79,3 +79,23 @@ def test_auto_draws_each_path_apart_with_arrows_labelled_in_mm() -> None:
     assert [t for _, t in d.error_labels["compensated"]] == ["0.020 mm"] * 4
     assert d.factors_text() == "uncompensated ×5, compensated ×1000"
     assert build(paths, holes, "×200", set(), np.array([0.05, 1.2, 1.05])).factors_text() == "×200"
+
+
+def test_auto_keeps_depth_errors_in_front_of_the_plate() -> None:
+    """The compensated residuals are mostly depth (the walk measured 12-48 µm, 97 % along z_T, into
+    the plate): at ×1000 the plate hid the drawn path. Auto bounds the drawn depth into the plate by
+    `AUTO_MAX_INTO_PLATE_M`; the same error toward the viewer may be drawn ×1000."""
+    theory = np.array([[0.0, 1.9, 1.0], [0.1, 1.9, 1.0], [0.1, 1.9, 1.1], [0.0, 1.9, 1.1]])  # plate at y = 1.9
+    viewer = np.array([0.05, 1.2, 1.05])
+    for sign, expected in ((1.0, 200.0), (-1.0, 1000.0)):  # +y: into the plate, away from the viewer
+        error = sign * 46e-6 * np.array([0.0, 1.0, 0.0])
+        paths = {
+            "theoretical": theory,
+            "uncompensated": theory + 0.012 * np.array([1.0, 0, 0]),
+            "compensated": theory + error,
+        }
+        holes = {k: v.copy() for k, v in paths.items()}
+        d = build(paths, holes, "auto", {"theoretical", "uncompensated", "compensated"}, viewer)
+        assert d.factors["compensated"] == expected
+        depth = (d.holes["compensated"] - theory) @ np.array([0.0, 1.0, 0.0])
+        assert np.all(depth <= AUTO_MAX_INTO_PLATE_M)

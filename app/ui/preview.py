@@ -10,7 +10,8 @@ apart at 2 m from the robot, so they are drawn (all in the world frame W, metres
   hole, labelled with the error's true size in mm; a label names the factors ("errors ×5").
 
 The factor is the operator's (`FACTOR_CHOICES`). "auto" (the default) gives each executed path its
-own factor: the largest choice that draws its longest error arrow within `AUTO_MAX_DRAWN_M`. One
+own factor: the largest choice that draws its longest error arrow within `AUTO_MAX_DRAWN_M`, and no
+error deeper into the plate than `AUTO_MAX_INTO_PLATE_M` (where the plate would hide it). One
 shared factor would draw the compensated residuals (tens of µm) on the theoretical path whenever
 the uncompensated errors (mm) are shown; the arrows' mm labels keep the sizes honest. A fixed
 choice applies to both paths. Pure numpy here; `app.ui.scene` hands the result to viser.
@@ -43,6 +44,13 @@ FACTOR_CHOICES = ("auto", "×1", "×5", "×10", "×50", "×200", "×1000", "×50
 
 AUTO_MAX_DRAWN_M = 0.08
 """Auto magnification: the longest error arrow of a path is drawn at most this long (m)."""
+
+AUTO_MAX_INTO_PLATE_M = 0.015
+"""Auto magnification: an error's component into the plate (away from the viewer, along the holes'
+plane normal) is drawn at most this deep, m: half the 30 mm approach stand-off
+(`robot.job.APPROACH_DISTANCE`). The compensated residuals are mostly depth (the camera's weakest
+direction): at ×1000 they put the drawn approach moves up to 48 mm into the plate, hidden by it, and
+the drawn drill strokes on the theoretical ones; the blue path had no pixels of its own."""
 
 ARROW_HEAD_M = 0.012
 """Length of an error arrow's head (each of its two barbs), m; shorter for a shorter arrow."""
@@ -84,12 +92,25 @@ class PreviewDrawing:
         return ", ".join(f"{kind} ×{f:g}" for kind, f in self.factors.items())
 
 
-def factor_value(choice: str, errors_m: dict[str, np.ndarray], shown: set[str]) -> float:
-    """The magnification of a `FACTOR_CHOICES` entry; "auto" uses the shown kinds' hole errors (m)."""
+def factor_value(
+    choice: str, errors_m: dict[str, np.ndarray], shown: set[str], into_plate: np.ndarray | None = None
+) -> float:
+    """The magnification of a `FACTOR_CHOICES` entry; "auto" uses the shown kinds' hole errors (m):
+    the largest choice that draws the longest within `AUTO_MAX_DRAWN_M` and, given ``into_plate``
+    (a unit vector in W pointing into the plate, away from the viewer), every error's depth into
+    the plate within `AUTO_MAX_INTO_PLATE_M`."""
     if choice != "auto":
         return float(choice.lstrip("×"))
-    longest = max((float(np.max(np.linalg.norm(e, axis=1))) for k, e in errors_m.items() if k in shown), default=0.0)
-    fits = [float(c.lstrip("×")) for c in FACTOR_CHOICES[1:] if float(c.lstrip("×")) * longest <= AUTO_MAX_DRAWN_M]
+    chosen = [np.asarray(e, dtype=float) for k, e in errors_m.items() if k in shown]
+    longest = max((float(np.max(np.linalg.norm(e, axis=1))) for e in chosen), default=0.0)
+    deepest = 0.0
+    if into_plate is not None:
+        deepest = max((float(np.max(e @ np.asarray(into_plate, dtype=float))) for e in chosen), default=0.0)
+    fits = [
+        f
+        for f in (float(c.lstrip("×")) for c in FACTOR_CHOICES[1:])
+        if f * longest <= AUTO_MAX_DRAWN_M and f * deepest <= AUTO_MAX_INTO_PLATE_M
+    ]
     return max(fits, default=1.0)
 
 
@@ -118,7 +139,9 @@ def build(
     theory_path = np.asarray(paths_W["theoretical"], dtype=float)
     theory_holes = np.asarray(holes_W["theoretical"], dtype=float)
     errors = hole_errors(holes_W)
-    look_at, position = _view_onto(theory_holes, np.asarray(viewer_W, dtype=float))
+    viewer = np.asarray(viewer_W, dtype=float)
+    look_at, position = _view_onto(theory_holes, viewer)
+    into_plate = -_facing_normal(theory_holes, viewer)
     view_dir = look_at - position
     factors: dict[str, float] = {}
     segments, holes, vectors, heads, error_labels = {}, {"theoretical": theory_holes}, {}, {}, {}
@@ -127,7 +150,7 @@ def build(
             continue
         factor = 1.0
         if kind != "theoretical":
-            factor = factor_value(choice, {kind: errors[kind]}, {kind})
+            factor = factor_value(choice, {kind: errors[kind]}, {kind}, into_plate)
             factors[kind] = factor
         pts = theory_path + factor * (np.asarray(paths_W[kind], dtype=float) - theory_path)
         segs = np.stack([pts[:-1], pts[1:]], axis=1)
@@ -184,14 +207,19 @@ def dashed(segments: np.ndarray, dash: float) -> np.ndarray:
     return np.stack([at[:-1], at[1:]], axis=1)[::2]
 
 
+def _facing_normal(holes_W: np.ndarray, viewer_W: np.ndarray) -> np.ndarray:
+    """Unit normal of the holes' plane (W), pointing to the viewer's side."""
+    centre = holes_W.mean(axis=0)
+    normal = np.linalg.svd(holes_W - centre)[2][-1] if len(holes_W) >= 3 else viewer_W - centre
+    normal = normal / np.linalg.norm(normal)
+    return -normal if np.dot(normal, viewer_W - centre) < 0.0 else normal
+
+
 def _view_onto(holes_W: np.ndarray, viewer_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A camera look-at point and position framing the holes from the viewer's side of their plane."""
     centre = holes_W.mean(axis=0)
     spread = float(np.max(np.linalg.norm(holes_W - centre, axis=1))) if len(holes_W) > 1 else 0.1
-    normal = np.linalg.svd(holes_W - centre)[2][-1] if len(holes_W) >= 3 else viewer_W - centre
-    normal = normal / np.linalg.norm(normal)
-    if np.dot(normal, viewer_W - centre) < 0.0:
-        normal = -normal
+    normal = _facing_normal(holes_W, viewer_W)
     up = np.array([0.0, 0.0, 1.0])
     above = up - np.dot(up, normal) * normal  # from a little above: the vertical paths stay apart
     above = above / np.linalg.norm(above) if np.linalg.norm(above) > 1e-6 else np.zeros(3)
