@@ -27,8 +27,15 @@ from vision.marker import marker_svg
 pytestmark = pytest.mark.browser
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-TIMEOUT_MS = int(os.environ.get("TRIMULE_BROWSER_TIMEOUT_MS", "20000"))
-"""Per wait; raise it (env) on a machine so loaded that the page needs longer than 20 s to load."""
+TIMEOUT_MS = int(os.environ.get("TRIMULE_BROWSER_TIMEOUT_MS", "30000"))
+"""Per wait for a page or server state (30 s: at load 10 on 2 cores a click's effect took 10+ s);
+raise it (env) on a machine slower still. Waits only fail on a state that never came."""
+PAGE_LOAD_TIMEOUT_MS = 4 * TIMEOUT_MS
+"""A page's first load (the 4 MB viser bundle parsed, the scene's meshes and textures uploaded): at
+load 10 it took more than 20 s, once per page."""
+MIN_SAMPLES = 3
+"""A wait gives up only after this many looks at the state: at load 10 one canvas screenshot took
+longer than the whole timeout, and a wait failed on its first look."""
 VIEWPORT = (1100, 760)
 """Small enough that software WebGL keeps the page responsive, big enough for the panel."""
 
@@ -65,11 +72,30 @@ def start_app(calibration: Path | None, station: int = 1, token: str | None = No
     return AppServer(session, host="127.0.0.1", port=0, token=token)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def app_with_calibration(cal_path: Path) -> Iterator[object]:
+    """One app for the operator walk and the hand-over test (the walk leaves control free: its page
+    closes, and a client that leaves releases control and the deadman)."""
     app = start_app(cal_path)
     yield app
     app.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(playwright_instance) -> Iterator[object]:
+    """One Chromium for the module (a launch costs seconds); each test opens its own pages."""
+    with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
+        yield context
+
+
+@pytest.fixture
+def context(browser) -> Iterator[object]:
+    """The module's Chromium, with every page a test opened closed after it."""
+    before = set(browser.pages)
+    yield browser
+    for page in browser.pages:
+        if page not in before:
+            page.close()
 
 
 def wait_visible(loc, timeout: float = TIMEOUT_MS / 1000) -> None:
@@ -78,8 +104,10 @@ def wait_visible(loc, timeout: float = TIMEOUT_MS / 1000) -> None:
     Not ``loc.wait_for()``: on a loaded machine (load 10+ on 2 cores) its in-page polling timed out
     after 60 s on a button that a single ``is_visible`` query then found at once."""
     deadline = time.monotonic() + timeout
+    looks = 0
     while not loc.first.is_visible():
-        if time.monotonic() > deadline:
+        looks += 1
+        if time.monotonic() > deadline and looks >= MIN_SAMPLES:
             raise AssertionError(f"timed out waiting for {loc} to be visible")
         time.sleep(0.1)  # a poll interval, not a wait for something to have happened
 
@@ -87,8 +115,8 @@ def wait_visible(loc, timeout: float = TIMEOUT_MS / 1000) -> None:
 def open_page(context, app):
     page = context.new_page()
     page.set_default_timeout(TIMEOUT_MS)
-    page.goto(app.url)
-    wait_visible(page.get_by_role("button", name="Take control"))
+    page.goto(app.url, timeout=PAGE_LOAD_TIMEOUT_MS)
+    wait_visible(page.get_by_role("button", name="Take control"), PAGE_LOAD_TIMEOUT_MS / 1000)
     return page
 
 
@@ -117,8 +145,10 @@ def guidance(page) -> str:
 def wait_until(predicate, what: str, timeout: float = TIMEOUT_MS / 1000, detail=lambda: ""):
     """Wait for a server-side state: poll ``predicate()`` until truthy (returned); fail naming ``what``."""
     deadline = time.monotonic() + timeout
+    looks = 0
     while not (value := predicate()):
-        if time.monotonic() > deadline:
+        looks += 1
+        if time.monotonic() > deadline and looks >= MIN_SAMPLES:
             raise AssertionError(f"timed out waiting for {what} {detail()}")
         time.sleep(0.02)  # a poll interval, not a wait for something to have happened
     return value
@@ -293,71 +323,70 @@ def check_late_tab(context, app) -> None:
     late.close()
 
 
-def test_jog_capture_estimate_compensate(playwright_instance, app_with_calibration) -> None:
+def test_jog_capture_estimate_compensate(context, app_with_calibration) -> None:
     """The operator walk (issue 20): take control, guide the camera by the guidance line, capture,
     estimate, compensate, read the preview, a late tab; a screenshot per step, and at each step what
     the user must see: the marker on its plate, the message of the step just done (never a stale
     one), the three paths with their own pixels, arrows at the holes, a live image in a late tab."""
     app = app_with_calibration
     shutil.rmtree(WALK_SHOTS, ignore_errors=True)
-    with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
-        page = open_page(context, app)
-        camera = browser_camera(app)
-        panel = panel_of(app)
-        shot(page, "start")
-        check_marker_on_its_plate(page, app, camera)
-        shot(page, "marker_on_plate")
-        tab(page, "Workflow")
-        page.get_by_role("button", name="Back to the robot").click()
-        take_control_and_enable(page)
-        wait_until(app.session.deadman_held, "the deadman to reach the server")
-        assert "deadman" not in panel._message_md.content.lower()
-        assert guidance(page).startswith("Marker not in view")  # station 1: the datum starts outside
-        jog_until_in_view(page, app)
-        shot(page, "marker_in_view")
-        assert "[x] Guide the camera" in panel._steps_md.content  # ticked as the camera sees it
-        tab(page, "Workflow")
-        page.get_by_role("button", name="Capture marker").click()
-        wait_text(page, r"^Captured: 20/20 circles")
-        check_message(app, panel, r"^Captured: 20/20 circles")
-        shot(page, "captured")
-        page.get_by_role("button", name="Estimate pose").click()
-        wait_text(page, r"Datum T in B")
-        check_message(app, panel, r"^Pose of datum 0 \(primary\) estimated")
-        shot(page, "estimated")
-        page.get_by_role("button", name="Compensate").click()
-        wait_text(page, r"^M computed: M from 1 datum \(0 primary\), 20 points")
-        check_message(app, panel, r"^M computed")
-        shot(page, "compensated")
-        check_preview_is_visible(page, app, camera)
-        shot(page, "preview")
-        check_late_tab(context, app)
-        # The secondary datum: guidance turns to it; the primary's estimate and M stay.
-        page.get_by_role("combobox", name="Datum").click()
-        page.get_by_role("option", name="secondary (1)").click()
-        wait_text(page, r"^Working on datum 1 \(secondary\), not estimated yet")
-        paragraph(page, r"^Marker (not )?in view.*datum 1 \(secondary\)")
-        assert app.session.status().datum == 1 and app.session.status().estimated_datums == (0,)
-        tab(page, "Results")
-        worst = paragraph(page, r"Worst after compensation")
-        value = float(re.search(r"([0-9.]+) mm", worst).group(1))
-        assert value < 0.07, worst  # measured 0.0219 mm here (0.0235 mm in the session test's run)
-        table = page.locator("table").filter(has_text="before x / y / z").first
-        rows = table.locator("tbody tr").all_inner_texts()
-        assert len(rows) == 5  # four holes and the orientation
-        for row in rows[:4]:
-            after = [float(v) for v in row.split("\t")[2].split("/")]
-            assert max(after) < 0.07, row
-        assert {"theoretical", "uncompensated", "compensated"} <= set(app.scene.path_names())
-        with page.expect_download() as download:
-            page.get_by_role("button", name="Download CSV").click()
-        csv_text = Path(download.value.path()).read_text()
-        assert csv_text.startswith("hole,before_x_mm") and len(csv_text.splitlines()) == 6
-        with page.expect_download() as download:
-            page.get_by_role("button", name="Printable marker (SVG)").click()
-        assert Path(download.value.path()).read_text() == marker_svg()
-        ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "ui_workflow.png"))
+    page = open_page(context, app)
+    camera = browser_camera(app)
+    panel = panel_of(app)
+    shot(page, "start")
+    check_marker_on_its_plate(page, app, camera)
+    shot(page, "marker_on_plate")
+    tab(page, "Workflow")
+    page.get_by_role("button", name="Back to the robot").click()
+    take_control_and_enable(page)
+    wait_until(app.session.deadman_held, "the deadman to reach the server")
+    assert "deadman" not in panel._message_md.content.lower()
+    assert guidance(page).startswith("Marker not in view")  # station 1: the datum starts outside
+    jog_until_in_view(page, app)
+    shot(page, "marker_in_view")
+    assert "[x] Guide the camera" in panel._steps_md.content  # ticked as the camera sees it
+    tab(page, "Workflow")
+    page.get_by_role("button", name="Capture marker").click()
+    wait_text(page, r"^Captured: 20/20 circles")
+    check_message(app, panel, r"^Captured: 20/20 circles")
+    shot(page, "captured")
+    page.get_by_role("button", name="Estimate pose").click()
+    wait_text(page, r"Datum T in B")
+    check_message(app, panel, r"^Pose of datum 0 \(primary\) estimated")
+    shot(page, "estimated")
+    page.get_by_role("button", name="Compensate").click()
+    wait_text(page, r"^M computed: M from 1 datum \(0 primary\), 20 points")
+    check_message(app, panel, r"^M computed")
+    shot(page, "compensated")
+    check_preview_is_visible(page, app, camera)
+    shot(page, "preview")
+    check_late_tab(context, app)
+    # The secondary datum: guidance turns to it; the primary's estimate and M stay.
+    page.get_by_role("combobox", name="Datum").click()
+    page.get_by_role("option", name="secondary (1)").click()
+    wait_text(page, r"^Working on datum 1 \(secondary\), not estimated yet")
+    paragraph(page, r"^Marker (not )?in view.*datum 1 \(secondary\)")
+    assert app.session.status().datum == 1 and app.session.status().estimated_datums == (0,)
+    tab(page, "Results")
+    worst = paragraph(page, r"Worst after compensation")
+    value = float(re.search(r"([0-9.]+) mm", worst).group(1))
+    assert value < 0.07, worst  # measured 0.0219 mm here (0.0235 mm in the session test's run)
+    table = page.locator("table").filter(has_text="before x / y / z").first
+    rows = table.locator("tbody tr").all_inner_texts()
+    assert len(rows) == 5  # four holes and the orientation
+    for row in rows[:4]:
+        after = [float(v) for v in row.split("\t")[2].split("/")]
+        assert max(after) < 0.07, row
+    assert {"theoretical", "uncompensated", "compensated"} <= set(app.scene.path_names())
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Download CSV").click()
+    csv_text = Path(download.value.path()).read_text()
+    assert csv_text.startswith("hole,before_x_mm") and len(csv_text.splitlines()) == 6
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Printable marker (SVG)").click()
+    assert Path(download.value.path()).read_text() == marker_svg()
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "ui_workflow.png"))
 
 
 def scene_canvas(page):
@@ -490,100 +519,100 @@ def check_preview_is_visible(page, app, camera) -> None:
     page.screenshot(path=str(ARTIFACTS / "ui_preview.png"))
 
 
-def test_only_the_control_holder_moves_the_robot(playwright_instance, app_with_calibration) -> None:
+def test_only_the_control_holder_moves_the_robot(context, app_with_calibration) -> None:
     app = app_with_calibration
-    with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
-        a = open_page(context, app)
-        b = open_page(context, app)
-        take_control_and_enable(a)
-        wait_text(b, r"Control: client \d+ holds it")
-        tip0 = app.session.teleop.state().tool_tip_B
-        # The watcher's inputs are ignored: jog, deadman, take control.
-        tab(b, "Move")
-        b.get_by_role("button", name="+X", exact=True).click()
-        wait_text(b, r"Input ignored: you do not hold control")
-        b.get_by_role("button", name="Take control").click()
-        wait_text(b, r"holds control; it must release it first")
-        # Each refusal is shown after its callback returned: no jog reached the teleop loop.
-        state = app.session.teleop.state()
-        assert state.tool_tip_B == tip0 and state.target is None
-        # The holder's jog moves the robot by the step (5 mm by default).
-        jog(a, app, "+X", 0.005)
-        tip1 = app.session.teleop.state().tool_tip_B
-        # Hand-over is shown to both; the new holder starts with the deadman released.
-        a.get_by_role("button", name="Release control").click()
-        wait_text(a, r"Control: free")
-        b.get_by_role("button", name="Take control").click()
-        wait_text(b, r"Control: you hold it")
-        wait_text(a, r"Control: client \d+ holds it")
-        a.get_by_role("button", name="-X", exact=True).click()
-        wait_text(a, r"Input ignored")
-        state = app.session.teleop.state()
-        assert state.tool_tip_B == tip1 and state.target is None
+    # The module's app: an earlier test's page has closed; the server has seen it leave.
+    wait_until(lambda: not app.server.get_clients(), "the earlier tests' clients to leave")
+    assert app.control.holder is None and not app.session.deadman_held()
+    a = open_page(context, app)
+    b = open_page(context, app)
+    take_control_and_enable(a)
+    wait_text(b, r"Control: client \d+ holds it")
+    tip0 = app.session.teleop.state().tool_tip_B
+    # The watcher's inputs are ignored: jog, deadman, take control.
+    tab(b, "Move")
+    b.get_by_role("button", name="+X", exact=True).click()
+    wait_text(b, r"Input ignored: you do not hold control")
+    b.get_by_role("button", name="Take control").click()
+    wait_text(b, r"holds control; it must release it first")
+    # Each refusal is shown after its callback returned: no jog reached the teleop loop.
+    state = app.session.teleop.state()
+    assert state.tool_tip_B == tip0 and state.target is None
+    # The holder's jog moves the robot by the step (5 mm by default).
+    jog(a, app, "+X", 0.005)
+    tip1 = app.session.teleop.state().tool_tip_B
+    # Hand-over is shown to both; the new holder starts with the deadman released.
+    a.get_by_role("button", name="Release control").click()
+    wait_text(a, r"Control: free")
+    b.get_by_role("button", name="Take control").click()
+    wait_text(b, r"Control: you hold it")
+    wait_text(a, r"Control: client \d+ holds it")
+    a.get_by_role("button", name="-X", exact=True).click()
+    wait_text(a, r"Input ignored")
+    state = app.session.teleop.state()
+    assert state.tool_tip_B == tip1 and state.target is None
 
 
-def test_failing_steps_show_the_message_and_the_next_step_works(playwright_instance, cal_path, tmp_path) -> None:
+def test_failing_steps_show_the_message_and_the_next_step_works(context, cal_path, tmp_path) -> None:
     later_cal = tmp_path / "calibration.json"  # not there yet: the app starts uncalibrated
     app = start_app(later_cal)
     try:
-        with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
-            page = open_page(context, app)
-            take_control_and_enable(page)
-            # Marker not in view: Capture is refused, nothing captured.
-            tab(page, "Workflow")
-            page.get_by_role("button", name="Capture marker").click()
-            wait_text(page, r"Capture marker: the marker is not in view")
-            assert not app.session.status().steps["capture"]
-            # Calibration missing: Auto-align says so; loading the file then works.
-            page.get_by_role("button", name="Auto-align").click()
-            wait_text(page, r"needs the hand-eye calibration")
-            shutil.copy(cal_path, later_cal)
-            page.get_by_role("button", name="Load calibration").click()
-            wait_text(page, r"^Calibration loaded from")
-            # No estimate yet: Add views says what it needs (its robot program: tests/test_session_workflow.py).
-            page.get_by_role("button", name="Add views").click()
-            wait_text(page, r"Add views needs the chosen datum's estimate: click Estimate pose first")
-            # E-stop latched: jogging is refused until reset; then it moves.
-            tab(page, "Move")
-            page.get_by_role("button", name="E-STOP", exact=True).click()
-            wait_text(page, r"E-STOP latched")
-            tip0 = app.session.teleop.state().tool_tip_B
-            page.get_by_role("button", name="-X", exact=True).click()
-            wait_text(page, r"The e-stop is latched: click Reset e-stop first")
-            assert app.session.teleop.state().tool_tip_B == tip0
-            page.get_by_role("button", name="Reset e-stop").click()
-            wait_text(page, r"^E-stop reset")
-            from playwright.sync_api import expect
+        page = open_page(context, app)
+        take_control_and_enable(page)
+        # Marker not in view: Capture is refused, nothing captured.
+        tab(page, "Workflow")
+        page.get_by_role("button", name="Capture marker").click()
+        wait_text(page, r"Capture marker: the marker is not in view")
+        assert not app.session.status().steps["capture"]
+        # Calibration missing: Auto-align says so; loading the file then works.
+        page.get_by_role("button", name="Auto-align").click()
+        wait_text(page, r"needs the hand-eye calibration")
+        shutil.copy(cal_path, later_cal)
+        page.get_by_role("button", name="Load calibration").click()
+        wait_text(page, r"^Calibration loaded from")
+        # No estimate yet: Add views says what it needs (its robot program: tests/test_session_workflow.py).
+        page.get_by_role("button", name="Add views").click()
+        wait_text(page, r"Add views needs the chosen datum's estimate: click Estimate pose first")
+        # E-stop latched: jogging is refused until reset; then it moves.
+        tab(page, "Move")
+        page.get_by_role("button", name="E-STOP", exact=True).click()
+        wait_text(page, r"E-STOP latched")
+        tip0 = app.session.teleop.state().tool_tip_B
+        page.get_by_role("button", name="-X", exact=True).click()
+        wait_text(page, r"The e-stop is latched: click Reset e-stop first")
+        assert app.session.teleop.state().tool_tip_B == tip0
+        page.get_by_role("button", name="Reset e-stop").click()
+        wait_text(page, r"^E-stop reset")
+        from playwright.sync_api import expect
 
-            deadman = page.get_by_role("checkbox", name="Enable motion (deadman)")
-            expect(deadman).not_to_be_checked()  # the reset released the enable (the panel mirrors it)
-            deadman.check()
-            jog_until_in_view(page, app)
-            assert app.session.teleop.state().tool_tip_B != tip0
-            tab(page, "Workflow")
-            page.get_by_role("button", name="Capture marker").click()
-            wait_text(page, r"^Captured: 20/20 circles")
-            ARTIFACTS.mkdir(exist_ok=True)
-            page.screenshot(path=str(ARTIFACTS / "ui_failing_steps.png"))
+        deadman = page.get_by_role("checkbox", name="Enable motion (deadman)")
+        expect(deadman).not_to_be_checked()  # the reset released the enable (the panel mirrors it)
+        deadman.check()
+        jog_until_in_view(page, app)
+        assert app.session.teleop.state().tool_tip_B != tip0
+        tab(page, "Workflow")
+        page.get_by_role("button", name="Capture marker").click()
+        wait_text(page, r"^Captured: 20/20 circles")
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "ui_failing_steps.png"))
     finally:
         app.stop()
 
 
-def test_token_gate_admits_only_with_the_token(playwright_instance) -> None:
+def test_token_gate_admits_only_with_the_token(context) -> None:
     app = start_app(None, station=0, token="s3cret-token")  # as when bound beyond loopback
     try:
-        with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
-            page = context.new_page()
-            page.set_default_timeout(TIMEOUT_MS)
-            page.goto(app.url)
-            wait_text(page, r"Access token required")
-            page.locator("input.mantine-TextInput-input").last.fill("guess")
-            page.get_by_role("button", name="Enter").click()
-            wait_text(page, r"Wrong token")
-            assert page.get_by_role("button", name="Take control").count() == 0
-            page.locator("input.mantine-TextInput-input").last.fill("s3cret-token")
-            page.get_by_role("button", name="Enter").click()
-            wait_visible(page.get_by_role("button", name="Take control"))
+        page = context.new_page()
+        page.set_default_timeout(TIMEOUT_MS)
+        page.goto(app.url)
+        wait_text(page, r"Access token required")
+        page.locator("input.mantine-TextInput-input").last.fill("guess")
+        page.get_by_role("button", name="Enter").click()
+        wait_text(page, r"Wrong token")
+        assert page.get_by_role("button", name="Take control").count() == 0
+        page.locator("input.mantine-TextInput-input").last.fill("s3cret-token")
+        page.get_by_role("button", name="Enter").click()
+        wait_visible(page.get_by_role("button", name="Take control"))
     finally:
         app.stop()
 
@@ -602,7 +631,7 @@ def project_to_page(client, box: dict, p_W: np.ndarray) -> np.ndarray:
     return np.array([box["x"] + 0.5 * box["width"] + f * p[0] / p[2], box["y"] + 0.5 * box["height"] + f * p[1] / p[2]])
 
 
-def test_gizmo_drag_moves_the_robot_within_the_speed_caps(playwright_instance) -> None:
+def test_gizmo_drag_moves_the_robot_within_the_speed_caps(context) -> None:
     """A real mouse drag on the gizmo's arrow in Chromium: the gizmo moves, the robot follows to it,
     and no tick exceeds the teleop loop's tool-tip speed or turn-rate cap. Issue 20 item 8: the
     gizmo is the holder's only, one drag moves at most `MAX_DRAG_M`, and it follows the tool."""
@@ -611,72 +640,71 @@ def test_gizmo_drag_moves_the_robot_within_the_speed_caps(playwright_instance) -
     app = start_app(None, station=0)
     states: list = []
     try:
-        with chromium_context(playwright_instance, width=VIEWPORT[0], height=VIEWPORT[1]) as context:
-            page = open_page(context, app)
-            take_control_and_enable(page)
-            wait_until(app.session.deadman_held, "the deadman to reach the server")
-            page.get_by_role("checkbox", name="Show gizmo").check()
-            wait_until(lambda: app.gizmo.visible, "the gizmo to show")
-            holder = next(iter(app.server.get_clients()))
-            assert app.gizmo.client_id == holder  # in the holder's own scene, not the shared one
-            assert app.server.scene.get_handle_by_name("/tool_gizmo") is None
-            client, reported = browser_camera(app)
-            d = app.session.robot_drawing()
-            T_W_E = d.T_W_B @ d.T_B_E
-            p0, x_W = T_W_E[:3, 3].copy(), T_W_E[:3, 0]
-            # Look at the gizmo from close by, across its x arrow (so the arrow is seen side-on).
-            across = np.cross(x_W, [0.0, 0.0, 1.0])
-            across = across / np.linalg.norm(across) if np.linalg.norm(across) > 1e-6 else np.array([0.0, -1.0, 0.0])
-            eye = p0 + 0.8 * across + np.array([0.0, 0.0, 0.25])
+        page = open_page(context, app)
+        take_control_and_enable(page)
+        wait_until(app.session.deadman_held, "the deadman to reach the server")
+        page.get_by_role("checkbox", name="Show gizmo").check()
+        wait_until(lambda: app.gizmo.visible, "the gizmo to show")
+        holder = next(iter(app.server.get_clients()))
+        assert app.gizmo.client_id == holder  # in the holder's own scene, not the shared one
+        assert app.server.scene.get_handle_by_name("/tool_gizmo") is None
+        client, reported = browser_camera(app)
+        d = app.session.robot_drawing()
+        T_W_E = d.T_W_B @ d.T_B_E
+        p0, x_W = T_W_E[:3, 3].copy(), T_W_E[:3, 0]
+        # Look at the gizmo from close by, across its x arrow (so the arrow is seen side-on).
+        across = np.cross(x_W, [0.0, 0.0, 1.0])
+        across = across / np.linalg.norm(across) if np.linalg.norm(across) > 1e-6 else np.array([0.0, -1.0, 0.0])
+        eye = p0 + 0.8 * across + np.array([0.0, 0.0, 0.25])
 
-            def look() -> None:
-                client.camera.position = tuple(eye + np.array([0.0, 0.0, 1e-4 * len(reported)]))
-                client.camera.look_at = tuple(p0)
-                wait_view_at(reported, p0, "the browser's view onto the gizmo")
+        def look() -> None:
+            client.camera.position = tuple(eye + np.array([0.0, 0.0, 1e-4 * len(reported)]))
+            client.camera.look_at = tuple(p0)
+            wait_view_at(reported, p0, "the browser's view onto the gizmo")
 
-            unsubscribe = app.session.teleop.subscribe(states.append)
-            box = scene_canvas(page).bounding_box()
-            scale = SCALE_M
-            moved = False
-            for t in (0.6, 0.8, 0.45, 0.95, 0.3):  # where along the arrow the pointer grabs it
-                look()
-                start = project_to_page(client, box, p0 + t * scale * x_W)
-                along = project_to_page(client, box, p0 + (t + 0.1) * scale * x_W) - start
-                end = start + 60.0 * along / np.linalg.norm(along)
-                page.mouse.move(*start)
-                page.mouse.down()
-                for k in range(1, 13):
-                    page.mouse.move(*(start + (end - start) * k / 12))
-                page.mouse.up()
-                try:
-                    wait_until(lambda: np.linalg.norm(app.gizmo.position - p0) > 0.005, "the gizmo to move", 3.0)
-                except AssertionError:
-                    continue  # the pointer missed the arrow (it orbited the view): aim again
-                moved = True
-                break
-            assert moved, "no drag moved the gizmo"
-            goal = np.array(app.gizmo.position)
-            # 60 px of drag from 0.8 m: the target stays within one drag's reach.
-            assert np.linalg.norm(goal - p0) <= MAX_DRAG_M + 1e-6
-            # The drag moves the gizmo along its x arrow; the robot follows to the released pose.
-            assert np.linalg.norm(np.cross(goal - p0, x_W)) < 1e-3 * np.linalg.norm(goal - p0) + 1e-6
-            T_B_W = np.linalg.inv(d.T_W_B)
-            goal_B = (T_B_W @ np.append(goal, 1.0))[:3]
-            cap = app.session.teleop.state().tcp_speed_cap
-            wait_state(
-                app,
-                lambda s: s.target is None and np.linalg.norm(np.array(s.tool_tip_B) - goal_B) < 1e-5,
-                "the robot to reach the gizmo",
-                timeout=TIMEOUT_MS / 1000 + np.linalg.norm(goal - p0) / cap,
-                detail=lambda: f"message line: {message_line(app)}",
-            )
-            unsubscribe()
-            # The gizmo follows the tool after a jog (it used to stay where it was).
-            tab(page, "Move")
-            jog(page, app, "+X", 0.005)
-            d = app.session.robot_drawing()
-            tool = (d.T_W_B @ d.T_B_E)[:3, 3]
-            wait_until(lambda: np.linalg.norm(app.gizmo.position - tool) < 1e-6, "the gizmo to follow the jog")
+        unsubscribe = app.session.teleop.subscribe(states.append)
+        box = scene_canvas(page).bounding_box()
+        scale = SCALE_M
+        moved = False
+        for t in (0.6, 0.8, 0.45, 0.95, 0.3):  # where along the arrow the pointer grabs it
+            look()
+            start = project_to_page(client, box, p0 + t * scale * x_W)
+            along = project_to_page(client, box, p0 + (t + 0.1) * scale * x_W) - start
+            end = start + 60.0 * along / np.linalg.norm(along)
+            page.mouse.move(*start)
+            page.mouse.down()
+            for k in range(1, 13):
+                page.mouse.move(*(start + (end - start) * k / 12))
+            page.mouse.up()
+            try:
+                wait_until(lambda: np.linalg.norm(app.gizmo.position - p0) > 0.005, "the gizmo to move", 3.0)
+            except AssertionError:
+                continue  # the pointer missed the arrow (it orbited the view): aim again
+            moved = True
+            break
+        assert moved, "no drag moved the gizmo"
+        goal = np.array(app.gizmo.position)
+        # 60 px of drag from 0.8 m: the target stays within one drag's reach.
+        assert np.linalg.norm(goal - p0) <= MAX_DRAG_M + 1e-6
+        # The drag moves the gizmo along its x arrow; the robot follows to the released pose.
+        assert np.linalg.norm(np.cross(goal - p0, x_W)) < 1e-3 * np.linalg.norm(goal - p0) + 1e-6
+        T_B_W = np.linalg.inv(d.T_W_B)
+        goal_B = (T_B_W @ np.append(goal, 1.0))[:3]
+        cap = app.session.teleop.state().tcp_speed_cap
+        wait_state(
+            app,
+            lambda s: s.target is None and np.linalg.norm(np.array(s.tool_tip_B) - goal_B) < 1e-5,
+            "the robot to reach the gizmo",
+            timeout=TIMEOUT_MS / 1000 + np.linalg.norm(goal - p0) / cap,
+            detail=lambda: f"message line: {message_line(app)}",
+        )
+        unsubscribe()
+        # The gizmo follows the tool after a jog (it used to stay where it was).
+        tab(page, "Move")
+        jog(page, app, "+X", 0.005)
+        d = app.session.robot_drawing()
+        tool = (d.T_W_B @ d.T_B_E)[:3, 3]
+        wait_until(lambda: np.linalg.norm(app.gizmo.position - tool) < 1e-6, "the gizmo to follow the jog")
     finally:
         app.stop()
     cfg = app.session.teleop.config
