@@ -113,10 +113,10 @@ def _process_cpu_s() -> dict[str, float]:
                 args = f.read().split(b"\0")
         except OSError:
             continue
-        if not args or b"chrom" not in args[0] or b"crashpad" in args[0]:
-            continue
         # Chromium rewrites its children's argv into one space-joined string.
         words = b" ".join(args).decode(errors="replace").split()
+        if not words or "chrom" not in words[0] or "crashpad" in words[0]:
+            continue
         kind = next((w[7:] for w in words if w.startswith("--type=")), "browser")
         out[kind] = out.get(kind, 0.0) + seconds
     return out
