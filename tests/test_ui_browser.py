@@ -324,8 +324,8 @@ def check_late_tab(context, app) -> None:
 
 
 def test_jog_capture_estimate_compensate(context, app_with_calibration) -> None:
-    """The operator walk (issue 20): take control, guide the camera by the guidance line, capture,
-    estimate, compensate, read the preview, a late tab; a screenshot per step, and at each step what
+    """The operator walk (issue 20): take control, guide the camera by the guidance line, auto-align,
+    capture, estimate, compensate, read the preview, a late tab; a screenshot per step, and at each step what
     the user must see: the marker on its plate, the message of the step just done (never a stale
     one), the three paths with their own pixels, arrows at the holes, a live image in a late tab."""
     app = app_with_calibration
@@ -346,6 +346,12 @@ def test_jog_capture_estimate_compensate(context, app_with_calibration) -> None:
     shot(page, "marker_in_view")
     assert "[x] Guide the camera" in panel._steps_md.content  # ticked as the camera sees it
     tab(page, "Workflow")
+    # As the guidance line says: Auto-align to the measuring pose (0.3 m, 30 deg), then capture. Its
+    # status line goes from "started" to the outcome (a capture where the jogs stopped, the marker
+    # at the image's edge at home's 12 deg tilt, left the worst hole at 0.069 mm).
+    page.get_by_role("button", name="Auto-align").click()
+    check_message(app, panel, r"^Auto-align done after \d+ move")
+    shot(page, "aligned")
     page.get_by_role("button", name="Capture marker").click()
     wait_text(page, r"^Captured: 20/20 circles")
     check_message(app, panel, r"^Captured: 20/20 circles")
@@ -370,13 +376,13 @@ def test_jog_capture_estimate_compensate(context, app_with_calibration) -> None:
     tab(page, "Results")
     worst = paragraph(page, r"Worst after compensation")
     value = float(re.search(r"([0-9.]+) mm", worst).group(1))
-    assert value < 0.07, worst  # measured 0.0219 mm here (0.0235 mm in the session test's run)
+    assert value < 0.025, worst  # measured 0.0080 mm at the measuring pose (0.0073 mm in the session test)
     table = page.locator("table").filter(has_text="before x / y / z").first
     rows = table.locator("tbody tr").all_inner_texts()
     assert len(rows) == 5  # four holes and the orientation
     for row in rows[:4]:
         after = [float(v) for v in row.split("\t")[2].split("/")]
-        assert max(after) < 0.07, row
+        assert max(after) < 0.025, row
     assert {"theoretical", "uncompensated", "compensated"} <= set(app.scene.path_names())
     with page.expect_download() as download:
         page.get_by_role("button", name="Download CSV").click()
