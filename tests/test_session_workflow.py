@@ -117,7 +117,8 @@ def test_workflow_compensates_and_exports(s1_session: Session, cal_path: Path, t
     results = s.results()
     after = np.array([h["after_mm"] for h in results["holes"]])
     before = np.array([h["before_mm"] for h in results["holes"]])
-    # Measured 0.0235 mm / 0.0054° (square-on capture, calibration seed 0): tolerances ~3x that.
+    # Measured 0.048 mm (the capture where the jogs stop, at home's 12° tilt; 0.011 mm square-on from
+    # the old vertical home), calibration seed 0. The measuring pose below does better (0.0073 mm).
     assert after.max() < 0.07, after
     assert before.max() > 1.0  # the deviation was real
     assert results["orientation_after_deg"] < 0.015
