@@ -22,7 +22,8 @@ a profile of where the time goes, per camera frame on the server and per second 
 * ``ui_server_push_ms``: viser's JPEG encoding and hand-over to the websocket, per panel;
 * ``ui_image_kb``: the bytes sent per frame (the transport's load; loopback, so its time is the
   websocket's share of the browser process, in ``ui_cpu_browser``);
-* ``ui_browser_decode_ms``: the page decoding one frame's JPEG (``img.decode()``, median of 5);
+* ``ui_browser_decode_ms``: the page decoding the last frame's JPEG (``createImageBitmap``, median
+  of 5);
 * ``ui_3d_frames_hz``: 3D frames the page drew per second (WebGL clears of the scene canvas);
 * ``ui_cpu_renderer``, ``ui_cpu_gpu``, ``ui_cpu_browser``, ``ui_cpu_server``: CPU seconds per second
   of Chromium's renderer (JavaScript, React, decoding, WebGL command encoding), its GPU process
@@ -33,6 +34,7 @@ a profile of where the time goes, per camera frame on the server and per second 
 
 from __future__ import annotations
 
+import base64
 import os
 import time
 
@@ -59,19 +61,19 @@ _COUNT_JS = """() => {
   }).observe(document.body, { attributes: true, attributeFilter: ["src"], subtree: true });
 }"""
 
-_DECODE_JS = """async () => {
-  // The camera panel's image as shown now (viser revokes the blob URLs of the frames before it).
-  const shown = [...document.querySelectorAll('img')].sort((a, b) => b.naturalWidth - a.naturalWidth)[0];
+_DECODE_JS = """async (b64) => {
+  // The last frame's JPEG as the server sent it, decoded by the page as the panel's <img> does.
+  const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  const blob = new Blob([bytes], { type: "image/jpeg" });
   const times = [];
-  for (let i = 0; i < 5 && shown && shown.src; i++) {
-    const img = new Image();
-    img.src = shown.src;
+  for (let i = 0; i < 5; i++) {
     const t = performance.now();
-    try { await img.decode(); } catch (e) { return null; }
+    const bitmap = await createImageBitmap(blob);
     times.push(performance.now() - t);
+    bitmap.close();
   }
   times.sort((a, b) => a - b);
-  return times.length ? times[Math.floor(times.length / 2)] : null;
+  return times[Math.floor(times.length / 2)];
 }"""
 
 
@@ -191,8 +193,9 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: floa
             cpu1 = _process_cpu_s()
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             session.teleop.set_jog()
-            decode_ms = page.evaluate(_DECODE_JS)
-            image_bytes = [len(panel.last_jpeg_bytes) for panel in app.panels() if panel.last_jpeg_bytes]
+            jpegs = [panel.last_jpeg_bytes for panel in app.panels() if panel.last_jpeg_bytes]
+            image_bytes = [len(jpeg) for jpeg in jpegs]
+            decode_ms = page.evaluate(_DECODE_JS, base64.b64encode(jpegs[-1]).decode()) if jpegs else None
     finally:
         app.stop()
     dt = t1 - t0
