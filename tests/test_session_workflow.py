@@ -117,7 +117,8 @@ def test_workflow_compensates_and_exports(s1_session: Session, cal_path: Path, t
     results = s.results()
     after = np.array([h["after_mm"] for h in results["holes"]])
     before = np.array([h["before_mm"] for h in results["holes"]])
-    # Measured 0.0235 mm / 0.0054° (square-on capture, calibration seed 0): tolerances ~3x that.
+    # Measured 0.048 mm (the capture where the jogs stop, at home's 12° tilt; 0.011 mm square-on from
+    # the old vertical home), calibration seed 0. The measuring pose below does better (0.0073 mm).
     assert after.max() < 0.07, after
     assert before.max() > 1.0  # the deviation was real
     assert results["orientation_after_deg"] < 0.015
@@ -134,8 +135,8 @@ def test_workflow_compensates_and_exports(s1_session: Session, cal_path: Path, t
     assert not list(tmp_path.glob(".session-log.json.*"))  # no temp file left behind
     # Auto-align brings the camera to the measuring pose (0.3 m, 30°), and measuring there holds.
     assert "Auto-align done" in s.auto_align(wait=True)
-    T_C_T = s._estimate.measurement.pose.T_C_T  # the capture before alignment was square-on
-    assert math.degrees(math.acos(abs(T_C_T[2, 2]))) < 10.0
+    T_C_T = s._estimate.measurement.pose.T_C_T  # the capture before alignment: at home's tool tilt
+    assert math.degrees(math.acos(abs(T_C_T[2, 2]))) < 15.0  # measured 11.5 deg (home is tilted 12 deg)
     s.capture()
     s.estimate()
     tilt = math.degrees(s._estimate.measurement.pose.tilt_rad)
