@@ -294,11 +294,13 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
     local = _ideal_trial(3)
     # Every method but the robot identification is bit-identical. The identification's
     # least_squares and SVD run in threaded BLAS, whose summation order follows the worker's thread
-    # count (threads_per_worker=1 here): measured 1.6e-8 relative on ours' hole error.
+    # count (threads_per_worker=1 here), and the optimiser stops at its tolerance on a slightly
+    # different path: measured 1.6e-8 (trial 1) and 3.5e-6 relative (trial 3, 3e-8 mm) on ours'
+    # hole error, 4e-6 on its orientation.
     for a, b in zip(remote.rows, local.rows, strict=True):
         if a.method != "ours":
             assert a.as_dict() == b.as_dict()
             continue
         assert (a.trial, a.case, a.failure) == (b.trial, b.case, b.failure)
-        assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-7)
-        assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-7)
+        assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-5)
+        assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-5)
