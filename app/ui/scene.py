@@ -55,6 +55,18 @@ def pose_args(T: np.ndarray) -> dict[str, np.ndarray]:
     return {"position": np.asarray(T[:3, 3], dtype=float), "wxyz": np.array([w, x, y, z])}
 
 
+def floor_grid_segments(
+    width_m: float = 14.0, depth_m: float = 6.0, cell_m: float = 0.5, centre_W: tuple[float, float] = (3.75, 1.0)
+) -> np.ndarray:
+    """The floor's grid lines in W (z = 0), (N, 2, 3) m: ``width_m`` along x, ``depth_m`` along y."""
+    cx, cy = centre_W
+    xs = cx + np.arange(-width_m / 2, width_m / 2 + 1e-9, cell_m)
+    ys = cy + np.arange(-depth_m / 2, depth_m / 2 + 1e-9, cell_m)
+    along_y = [((x, ys[0], 0.0), (x, ys[-1], 0.0)) for x in xs]
+    along_x = [((xs[0], y, 0.0), (xs[-1], y, 0.0)) for y in ys]
+    return np.asarray(along_y + along_x, dtype=np.float32)
+
+
 @dataclass(frozen=True)
 class RobotDrawing:
     """What the scene needs each tick to draw the robot.
@@ -95,7 +107,9 @@ class SceneView:
         scene.add_light_ambient("/lights/ambient", intensity=0.9)
         scene.add_light_directional("/lights/key", intensity=2.2, position=(-3.0, -5.0, 7.0))
         scene.add_light_directional("/lights/fill", intensity=1.0, position=(5.0, 4.0, 4.0))
-        scene.add_grid("/world/floor", width=14.0, height=6.0, cell_size=0.5, position=(3.75, 1.0, 0.0))
+        scene.add_line_segments(
+            "/world/floor", floor_grid_segments(), colors=(160, 160, 170), line_width=1.0
+        )  # lines, not viser's shaded grid plane: software GL pays per covered pixel, and the plane covers most
         self._build_track(scene)
         self._build_workpiece(scene)
         self._robot_root = scene.add_frame("/world/robot", show_axes=False)
