@@ -4,7 +4,7 @@ from app.system.gl import ensure_gl_backend
 
 ensure_gl_backend(required=False)  # the user's MUJOCO_GL, else the first backend that renders here (app.system.gl)
 
-# The longest files first, so that two xdist workers (`make test`, one file each) finish together
+# The longest files first, so that the xdist workers (`make test`, one file each) finish together
 # instead of one waiting alone on the browser walk at the end. Their order here is by measured time.
 _LONGEST_FIRST = (
     "test_ui_browser.py",
