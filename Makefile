@@ -18,7 +18,7 @@ run: install
 	$(BIN)/trimule serve
 
 test: install chromium
-	$(BIN)/python -m pytest -n 3 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 # Debian's Chromium for the browser tests; never `playwright install`.
 chromium:
