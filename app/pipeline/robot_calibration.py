@@ -11,7 +11,6 @@ holes would be corrected twice), so the file's own datum poses come with it.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,15 +46,14 @@ class LoadedRobotCalibration:
 
 def load_robot_calibration(path: str | Path) -> LoadedRobotCalibration:
     """Read and check a robot calibration file; raises `CalibrationFileError` naming the file and key."""
+    from app.dataset.errors import DatasetError
+    from app.dataset.values import load_json_file
+
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationFileError(
-            f"{p}: no such robot calibration file (trimule calibrate --robot writes one)"
-        ) from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise CalibrationFileError(f"{p}: cannot read as JSON ({str(exc)[:120]})") from None
+    try:  # the one reader of JSON files: UTF-8, no key twice, bounded depth and integers
+        doc = load_json_file(p, missing_hint=" (a robot calibration file; trimule calibrate --robot writes one)")
+    except DatasetError as exc:
+        raise CalibrationFileError(str(exc)) from None
     if not isinstance(doc, dict) or doc.get("format") != ROBOT_CALIBRATION_FORMAT:
         raise CalibrationFileError(f"{p}: format: expected {ROBOT_CALIBRATION_FORMAT!r}")
     if doc.get("version") != ROBOT_CALIBRATION_VERSION:
