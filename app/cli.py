@@ -145,6 +145,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--views", type=int, default=40, help="with --robot: identification images, 12..40 (default 40)")
     c.add_argument(
+        "--robot-accuracy-mm",
+        type=float,
+        default=0.5,
+        help="with --robot: the robot's RMS accuracy before identification (datasheet or last calibration "
+        "certificate), the fit's prior; default 0.5 (an uncalibrated robot), about 0.05 for a calibrated one",
+    )
+    c.add_argument(
         "--intrinsics-only",
         action="store_true",
         help="with --dataset: K and dist from the board photos (cv2.calibrateCamera), no hand–eye X",
@@ -359,6 +366,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             scenario=scenario,
             held_out_station=args.held_out_station,
             views=args.views,
+            robot_accuracy_mm=args.robot_accuracy_mm,
         )
         return 0
     if args.command == "calibrate" and args.dataset:

@@ -51,6 +51,8 @@ def test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot(robot_calib
     assert {"L_t", "zero.A"} <= unidentifiable  # after the last joint: X absorbs them
     assert all(p["sigma"] > 0 for p in doc["parameters"].values())
     assert all(u["reason"] for u in doc["unidentifiable"])
+    # The prior the fit used: the default stated accuracy of an uncalibrated robot.
+    assert doc["robot_accuracy_mm"] == 0.5 and doc["prior_sigma"] == {"length_m": 5e-4, "angle_rad": 5e-4}
     # Budget of the issue: at most 40 images, 3 min of robot time at the speed caps.
     assert doc["images"] == VIEWS
     assert doc["robot_seconds"] <= 180.0
@@ -144,6 +146,32 @@ def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--robot --dataset" in err[0]
     assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-0.1", "nan", "50"])
+def test_calibrate_robot_refuses_a_bad_robot_accuracy_before_rendering(value: str, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "robot_calibration.json"
+    assert main(["calibrate", "--robot", f"--robot-accuracy-mm={value}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robot-accuracy-mm" in err[0]
+    assert not out.exists()
+
+
+def test_the_prior_follows_the_stated_robot_accuracy_and_the_study_states_the_profiles_class() -> None:
+    from dataclasses import replace
+
+    from app.station.cell_errors import load_profile
+    from app.station.identify import DEFAULT_ROBOT_ACCURACY_MM, identification_prior
+    from app.study.trial import study_robot_accuracy_mm
+
+    assert identification_prior(0.05) == pytest.approx(identification_prior() / 10.0)
+    assert identification_prior().max() == pytest.approx(DEFAULT_ROBOT_ACCURACY_MM * 1e-3)
+    with pytest.raises(ValueError, match="robot accuracy"):
+        identification_prior(0.0)
+    _, realistic = load_profile("realistic")
+    assert study_robot_accuracy_mm(realistic) == realistic.robot_geometric_rms_mm == 0.05
+    assert study_robot_accuracy_mm(replace(realistic, robot_geometric_rms_mm=0.5)) == 0.5
+    assert study_robot_accuracy_mm(realistic.scaled(0.0)) == DEFAULT_ROBOT_ACCURACY_MM  # ideal: no class stated
 
 
 def test_robot_calibration_file_is_loaded_and_bad_keys_are_named(tmp_path: Path) -> None:

@@ -557,9 +557,30 @@ def capture_identification_views(
     )
 
 
-def identification_prior() -> np.ndarray:
-    """(n,) prior σ of every parameter error (`PRIOR_LENGTH_M`, `PRIOR_ANGLE_RAD`), m and rad."""
-    return np.array([PRIOR_LENGTH_M if p.kind == "length" else PRIOR_ANGLE_RAD for p in PARAMETERS])
+DEFAULT_ROBOT_ACCURACY_MM = 0.5
+"""The robot's stated RMS accuracy before identification (mm) when the user gives none: an
+uncalibrated robot's (DESIGN.md profile ``uncalibrated``), its parameters' errors of that order. It
+sets the fit's prior (`identification_prior`) and must match the robot's class: a calibrated robot
+(≈ 0.05 mm) held to a 0.5 mm prior let the fit trade its depth for pixels (realistic profile, 8
+trials: 0.138 mm p95 with identification against 0.092 mm without; 0.091 mm with 0.05 mm). The
+user's setting (``calibrate --robot --robot-accuracy-mm``), the datasheet's or the last
+calibration certificate's figure; never the simulator's draw. Measured with 0.5, rendered station,
+uncalibrated profile, worst in-plane hole error at station/seed 0/0, 1/2, 2/4, 0/7: 0.047, 0.039,
+0.149, 0.101 mm without the prior and the intrinsics; 0.058, 0.032, 0.085, 0.066 mm with both;
+0.159, 0.244, 0.135, 0.128 mm without identification."""
+
+
+def identification_prior(robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM) -> np.ndarray:
+    """(n,) prior σ of every parameter error, m and rad: ``robot_accuracy_mm`` (the robot's stated
+    RMS accuracy before identification) for each length, the same over a 1 m lever for each angle.
+
+    Raises:
+        ValueError: ``robot_accuracy_mm`` is not a positive finite number (named as the setting).
+    """
+    if not (math.isfinite(robot_accuracy_mm) and robot_accuracy_mm > 0):
+        raise ValueError(f"robot accuracy: expected a positive number of mm, got {robot_accuracy_mm!r}")
+    sigma = robot_accuracy_mm * 1e-3  # m for a length; as rad, the angle that moves a 1 m lever as far
+    return np.full(len(PARAMETERS), sigma)
 
 
 def fit_identification(
@@ -570,10 +591,11 @@ def fit_identification(
     camera: CameraModel,
     *,
     model: IdentificationModel | None = None,
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
 ) -> IdentificationResult:
     """The joint estimate as ``trimule calibrate --robot`` runs it: the identifiable robot
-    parameters (MAP, prior `identification_prior`), X, both datum poses, the marker's print scale
-    and the intrinsics refined on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the
+    parameters (MAP, prior `identification_prior` of ``robot_accuracy_mm``), X, both datum poses,
+    the marker's print scale and the intrinsics refined on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the
     outlier loop. The scale matters most: taken from the self-calibration (the nominal robot's
     motion) it was 0.12 % off at station 0 seed 0, and the holes 0.33 mm deep off with it; estimated
     here 0.016 mm (tool length and A zero set right, `app.study.identify_sources`)."""
@@ -585,23 +607,13 @@ def fit_identification(
         list(datums_B),
         ideal_camera_of(camera),
         f_scale_px=0.1,
-        prior_sigma=identification_prior(),
+        prior_sigma=identification_prior(robot_accuracy_mm),
         estimate_intrinsics=True,
         estimate_scale=True,
     )
 
 
 # --------------------------------------------------------------------------- trimule calibrate --robot
-
-PRIOR_LENGTH_M = 5e-4
-"""Prior σ of each length-parameter error (m): an uncalibrated robot has ~0.5 mm RMS at the tool
-(DESIGN.md profile ``uncalibrated``), its parameters errors of that order. Measured, rendered
-station, uncalibrated profile, worst in-plane hole error at station/seed 0/0, 1/2, 2/4, 0/7:
-0.047, 0.039, 0.149, 0.101 mm without the prior and the intrinsics; 0.058, 0.032, 0.085, 0.066 mm
-with both; 0.159, 0.244, 0.135, 0.128 mm without identification."""
-
-PRIOR_ANGLE_RAD = 5e-4
-"""Prior σ of each angle-parameter error (rad), ≈ PRIOR_LENGTH_M over a 1 m lever."""
 
 
 def uncalibrated_levels() -> ErrorLevels:
@@ -664,8 +676,11 @@ def calibrate_robot_in_station(
     progress: Callable[[str], None] = print,
     held_out_station: int | None = None,
     errors: CellErrors | None = None,
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
 ) -> RobotCalibrationRun:
     """Self-calibrate the camera (the current routine), then identify the robot at ``station``.
+
+    ``robot_accuracy_mm``: the robot's stated accuracy, the fit's prior (`DEFAULT_ROBOT_ACCURACY_MM`).
 
     ``errors``: a drawn cell to use instead of ``draw_cell_errors(levels, seed)`` (diagnostics).
 
@@ -676,6 +691,7 @@ def calibrate_robot_in_station(
     from app.station.calibration import plan_views as calibration_views
     from app.station.station import SimStation
 
+    prior_sigma = identification_prior(robot_accuracy_mm)  # refuses a bad setting before any rendering
     levels = uncalibrated_levels() if levels is None else levels
     if errors is None:
         errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
@@ -703,7 +719,9 @@ def calibrate_robot_in_station(
     held = [v for i, v in enumerate(observed.views) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
     held_names = {v.name for v in held}
     views = list(locate) + [v for v in observed.views if v.name not in held_names]
-    result = fit_identification(views, plan.reduction.identifiable, X0, datums, camera, model=model)
+    result = fit_identification(
+        views, plan.reduction.identifiable, X0, datums, camera, model=model, robot_accuracy_mm=robot_accuracy_mm
+    )
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds
     without = identify(model, views, (), X0, datums, ideal_camera_of(camera), f_scale_px=0.1)
@@ -754,6 +772,8 @@ def calibrate_robot_in_station(
             for n in names
         },
         "unidentifiable": plan.reduction.report()["unidentifiable"],
+        "robot_accuracy_mm": robot_accuracy_mm,
+        "prior_sigma": {"length_m": float(prior_sigma[0]), "angle_rad": float(prior_sigma[0])},
         "T_E_C": result.X.tolist(),
         "sigma_T_E_C": {"translation_m": result.sigma_X[:3].tolist(), "rotation_rad": result.sigma_X[3:].tolist()},
         "T_B_T": [T.tolist() for T in result.T_B_T],
@@ -849,10 +869,12 @@ def run_calibrate_robot(
     scenario: Scenario | None = None,
     held_out_station: int | None = None,
     views: int = MAX_VIEWS,
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
 ) -> RobotCalibrationRun:
     """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically.
 
-    ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``."""
+    ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``.
+    ``robot_accuracy_mm``: the robot's stated RMS accuracy before identification, the fit's prior."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
@@ -865,8 +887,15 @@ def run_calibrate_robot(
         raise StationError(f"--held-out-station {held_out_station}: must differ from the station identified at")
     if not MIN_VIEWS <= views <= MAX_VIEWS:
         raise StationError(f"--views {views}: expected {MIN_VIEWS}..{MAX_VIEWS} identification images")
+    if not (math.isfinite(robot_accuracy_mm) and 0 < robot_accuracy_mm <= 10):
+        raise StationError(f"--robot-accuracy-mm {robot_accuracy_mm}: expected the robot's RMS accuracy, 0..10 mm")
     run = calibrate_robot_in_station(
-        station=station, seed=seed, levels=levels, held_out_station=held_out_station, count=views
+        station=station,
+        seed=seed,
+        levels=levels,
+        held_out_station=held_out_station,
+        count=views,
+        robot_accuracy_mm=robot_accuracy_mm,
     )
     doc = run.document
     parts = doc["compute_seconds_parts"]

@@ -47,7 +47,7 @@ from app.pipeline.datum import DatumMeasurement, Intrinsics, T_B_T_nominal, fuse
 from app.pipeline.job import station_job
 from app.station import Capture
 from app.station.board_views import BoardCapture
-from app.station.identify import StationIdentificationViews, fit_identification
+from app.station.identify import DEFAULT_ROBOT_ACCURACY_MM, StationIdentificationViews, fit_identification
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
 from vision.detect import to_grey
@@ -71,11 +71,13 @@ class CaseViews:
 
     ``identification``: the station's robot-identification views (taken before the datum views,
     planned and measured with ours' calibration: `app.station.identify.capture_identification_views`),
-    or why they could not be taken, or None when the trial does not identify."""
+    or why they could not be taken, or None when the trial does not identify. ``robot_accuracy_mm``:
+    the robot's stated accuracy, the identification's prior (`app.station.identify`)."""
 
     station: int
     views: Mapping[int, tuple[Capture, ...]]
     identification: StationIdentificationViews | str | None = None
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM
 
 
 @dataclass(frozen=True)
@@ -221,7 +223,14 @@ class OursIdentified(Ours):
             raise MethodFailure("identification", "the trial took no identification views")
         if isinstance(ident, str):
             raise MethodFailure("identification", ident)
-        result = fit_identification(ident.views, ident.identifiable, calibration.X, ident.datums_B, calibration.camera)
+        result = fit_identification(
+            ident.views,
+            ident.identifiable,
+            calibration.X,
+            ident.datums_B,
+            calibration.camera,
+            robot_accuracy_mm=case.robot_accuracy_mm,
+        )
         M = fit_to_job(station_job(case.station), list(enumerate(result.T_B_T)), calibration.layout.points_3d).M
         commanded, _ = through_identified_robot(M @ theoretical_trajectory(case.station)[1], result.delta)
         return commanded

@@ -22,7 +22,7 @@ from app.study.cell import budget_group_levels, level_dict, load_levels
 from app.study.executors import open_executor, run_all
 from app.study.methods import METHOD_LABELS, METHODS
 from app.study.summary import TRANSFER, fmt, print_table, published, stats, summarise
-from app.study.trial import Row, TrialResult, TrialSpec
+from app.study.trial import Row, TrialResult, TrialSpec, study_robot_accuracy_mm
 from app.system.files import write_text_atomic
 
 
@@ -183,8 +183,18 @@ def run_study(
         groups = [("none", "–", {}, levels.scaled(0.0)), *groups]
     # The budget is ours' and is judged where the study leads: on the uncalibrated stations.
     budget_cases = tuple(transfer_cases(list(case_names))) or case_names
+    accuracy_mm = study_robot_accuracy_mm(levels)
     specs = [
-        TrialSpec(i, seed, levels, case_names, methods, calibration_poses, identification_views=identification_views)
+        TrialSpec(
+            i,
+            seed,
+            levels,
+            case_names,
+            methods,
+            calibration_poses,
+            identification_views=identification_views,
+            robot_accuracy_mm=accuracy_mm,
+        )
         for i in range(trials)
     ]
     # Budget trial i draws every variate as main trial i does (the error model draws them all
@@ -199,6 +209,7 @@ def run_study(
             calibration_poses,
             tag=group,
             identification_views=identification_views,
+            robot_accuracy_mm=accuracy_mm,
         )
         for i in range(n_budget)
         for group, _, _, lv in groups
@@ -317,6 +328,7 @@ def report(
     print(f"\n   {trials} trials{budget_note} in {elapsed:.0f} s ({where}); mean main trial {mean_trial:.2f} s")
     doc: dict[str, object] = {
         "profile": {"name": name, "errors": level_dict(levels)},
+        "robot_accuracy_mm": study_robot_accuracy_mm(levels),  # ours' identification prior (the stated class)
         "trials": trials,
         "seed": seed,
         "cases": list(case_names),

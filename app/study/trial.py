@@ -29,7 +29,12 @@ from app.station import Capture, SimStation
 from app.station.calibration import T_E_C_DESIGN, plan_views
 from app.station.cell_errors import ErrorLevels
 from app.station.errors import StationError
-from app.station.identify import MAX_VIEWS, StationIdentificationViews, capture_identification_views
+from app.station.identify import (
+    DEFAULT_ROBOT_ACCURACY_MM,
+    MAX_VIEWS,
+    StationIdentificationViews,
+    capture_identification_views,
+)
 from app.station.planning import plan_look_at
 from app.station.scoring import score_case, score_path
 from app.station.true_robot import tcp_nonrigid_rms_error, tcp_rms_error, workspace_sample
@@ -58,6 +63,9 @@ class TrialSpec:
         calibration_poses: calibration views planned per trial.
         identification_views: images of the robot identification at each case's station (≤ 40),
             taken when a method identifies (``ours``).
+        robot_accuracy_mm: the robot's stated RMS accuracy, the identification's prior (the operator's
+            setting, `app.station.identify.DEFAULT_ROBOT_ACCURACY_MM`; the study gives the class
+            of robot the profile simulates, `study_robot_accuracy_mm`).
         tag: which part of the study this trial belongs to ("" main study, else a budget source).
     """
 
@@ -69,6 +77,16 @@ class TrialSpec:
     calibration_poses: int = 16
     tag: str = ""
     identification_views: int = MAX_VIEWS
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM
+
+
+def study_robot_accuracy_mm(levels: ErrorLevels) -> float:
+    """The robot accuracy an operator of the profile's cell would state (mm): the profile's
+    ``robot_geometric_rms_mm`` is the class of robot it simulates (0.05 a calibrated PKM, 0.5 an
+    uncalibrated one), as a datasheet or calibration certificate gives it; the draw of each trial
+    stays hidden. A profile without robot error (``ideal``) keeps the default."""
+    level = levels.robot_geometric_rms_mm
+    return float(level) if level > 0 else DEFAULT_ROBOT_ACCURACY_MM
 
 
 @dataclass(frozen=True)
@@ -268,7 +286,9 @@ def measure_trial(
                 # drilling follows the datum views, as in the session).
                 ident = _identification_views(ctl, case.station, ours, spec.identification_views, out.timings)
             try:
-                views[case_name] = replace(capture_case(ctl, X_aim, aim), identification=ident)
+                views[case_name] = replace(
+                    capture_case(ctl, X_aim, aim), identification=ident, robot_accuracy_mm=spec.robot_accuracy_mm
+                )
             except FAILURES as exc:
                 views[case_name] = _failure("aim", exc)
             out.truths[case_name] = truth_of(sim)  # kept aside for scoring, not opened here
