@@ -108,6 +108,12 @@ def _parser() -> argparse.ArgumentParser:
         dest="save_dataset",
         help="with --headless: write the session's own captures (calibration and datum views) as a dataset folder",
     )
+    s.add_argument(
+        "--calibrate-robot",
+        action="store_true",
+        help="with --headless: Calibrate robot here first (robot_calibration.json beside --calibration); Compensate "
+        "then goes through the identified robot",
+    )
     s.add_argument("--camera", metavar="SOURCE", help="a real camera: device index, URL, video file or image folder")
     s.add_argument("--camera-model", metavar="FILE", help="its intrinsics: JSON with K, dist, width, height")
     s.add_argument("--camera-fovy", type=float, metavar="DEG", help="or a nominal pinhole of this vertical FOV")
@@ -308,11 +314,17 @@ def _dispatch(args: argparse.Namespace) -> int:
             raise OSError("--json is for --headless (the browser app has Download JSON)")
         if args.save_dataset and not args.headless:
             raise OSError("--save-dataset is for --headless")
+        if args.calibrate_robot and not args.headless:
+            raise OSError("--calibrate-robot is for --headless (the browser app has its Calibrate robot here button)")
         if args.headless:
             from app.session.headless import run_headless
 
             return run_headless(
-                args.scenario, calibration=args.calibration, json_path=args.json_path, save_dataset=args.save_dataset
+                args.scenario,
+                calibration=args.calibration,
+                json_path=args.json_path,
+                save_dataset=args.save_dataset,
+                calibrate_robot=args.calibrate_robot,
             )
         from app.study.paper_tables import table_v_study
         from app.ui.server import serve

@@ -33,6 +33,7 @@ from app.session.guidance import Guidance, LiveView
 from app.session.handeye import HandEye
 from app.session.motion import Motion
 from app.session.reports import Reports, SessionLog
+from app.session.robot_id import DEFAULT_ROBOT_CALIBRATION, RobotIdentificationStep
 from app.session.runner import StepRunner
 from app.session.state import ChangeSignal, SessionStatus, Site
 from app.session.steps import WorkflowSteps
@@ -63,6 +64,8 @@ class Session:
             `app.sources.pose_log.PoseLog`); None: the simulated robot (teleop loop).
         table_v_study: the paper's Table V study for the Scenario tab (`app.session.steps.TableVStudy`,
             e.g. `app.study.paper_tables.table_v_study`); None: that button says it is not available.
+        robot_calibration_path: where Calibrate robot here saves ``robot_calibration.json``; None:
+            beside ``calibration_path`` (or in the working folder without one).
     """
 
     def __init__(
@@ -75,6 +78,7 @@ class Session:
         camera_source: Any = None,
         pose_source: Any = None,
         table_v_study: Any = None,
+        robot_calibration_path: Path | str | None = None,
     ) -> None:
         from app.station.scenario import Scenario, load_scenario
         from app.station.station import SimStation, StationThread
@@ -144,6 +148,23 @@ class Session:
                 self.log.record,
                 self.signal.emit,
             )
+            self.robot_id = RobotIdentificationStep(
+                self.site,
+                self.hand_eye,
+                self.store,
+                self.feed,
+                self.motion,
+                self.runner,
+                self.log.record,
+                self.signal.emit,
+                out_path=Path(robot_calibration_path)
+                if robot_calibration_path is not None
+                else (
+                    Path(calibration_path).with_name(DEFAULT_ROBOT_CALIBRATION.name)
+                    if calibration_path is not None
+                    else DEFAULT_ROBOT_CALIBRATION
+                ),
+            )
             self.workflow = WorkflowSteps(
                 self.site,
                 self.hand_eye,
@@ -156,6 +177,7 @@ class Session:
                 self.log.record,
                 self.signal.emit,
                 table_v_study,
+                robot=self.robot_id,
             )
             self.teleop.start()
             if calibration_path is not None and Path(calibration_path).is_file():
@@ -201,7 +223,8 @@ class Session:
             "calibration": self.hand_eye.result is not None,
             "align": self.guidance.aligned,
             "capture": capture is not None,
-            "estimate": bool(store.estimated_datums()),
+            # The datums identified with the robot at this station stand in for the estimates.
+            "estimate": bool(store.estimated_datums()) or self.robot_id.here() is not None,
             "compensate": store.compensation is not None,
             "preview": store.preview is not None,
         }
@@ -213,6 +236,7 @@ class Session:
             busy=self.runner.busy,
             datum=site.datum,
             estimated_datums=tuple(store.estimated_datums()),
+            robot_identified_at=None if self.robot_id.identified is None else self.robot_id.identified.station,
         )
 
     def last_message(self) -> str:
@@ -330,6 +354,9 @@ class Session:
     def run_table_v(self, views: int = 10, *, wait: bool = False) -> str:
         """The paper's Table V study for the current station and deviation (on the step worker)."""
         return self.workflow.run_table_v(views, wait=wait)
+
+    def calibrate_robot(self, *, views: object = 40, robot_accuracy_mm: object = 0.5, wait: bool = False) -> str:
+        return self.robot_id.calibrate_robot(views=views, robot_accuracy_mm=robot_accuracy_mm, wait=wait)
 
     def add_views(self, *, wait: bool = False) -> str:
         """More views of the chosen datum, fused with its estimate (`ExtraViews.add_views`)."""

@@ -17,6 +17,7 @@ STEP_TITLES = {
     "datum": "Choose the datum",
     "table_v": "Table V study",
     "calibration": "Calibrate hand-eye / load calibration",
+    "robot_calibration": "Calibrate robot here (optional)",
     "align": "Auto-align (optional)",
     "capture": "Capture marker",
     "estimate": "Estimate pose",

@@ -19,7 +19,14 @@ HEADLESS_DATUMS = (0, 1)
 """The datums measured before compensating: primary and secondary (`robot.job.T_P_datum`)."""
 
 
-def run_workflow(session: Session, *, calibrate: bool | None = None, views: bool = True, out=None) -> dict:
+def run_workflow(
+    session: Session,
+    *,
+    calibrate: bool | None = None,
+    views: bool = True,
+    out=None,
+    calibrate_robot: bool = False,
+) -> dict:
     """Drive one session through the whole workflow, measuring every datum of `HEADLESS_DATUMS`;
     returns `Session.results`.
 
@@ -31,6 +38,9 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, views: bool
             False measures each datum from its one aligned view, as the paper does.
         out: where the step messages go (default: ``sys.stdout`` at call time, so redirections
             made after import, such as pytest's capture, are honoured).
+        calibrate_robot: after the hand-eye calibration, Calibrate robot here (its progress lines
+            printed as they come); Compensate then takes the datums identified with the robot,
+            so the datum loop is skipped.
 
     Raises:
         StepError: a step refused (the message names the missing precondition).
@@ -47,9 +57,20 @@ def run_workflow(session: Session, *, calibrate: bool | None = None, views: bool
     say(f"station S{status.station}, deviation {status.scenario} (hidden); calibration: {status.calibration or 'none'}")
     if calibrate or (calibrate is None and status.calibration is None):
         say(session.calibrate(wait=True))
+    if calibrate_robot:
+        printed = [""]
+
+        def progress() -> None:  # the step's progress lines, from its worker thread
+            line = session.last_message()
+            if line != printed[0] and line.startswith("Calibrate robot here:"):
+                printed[0] = line
+                say(line)
+
+        session.on_change(progress)
+        say(session.calibrate_robot(wait=True))
     session.set_deadman(True)
     try:
-        for datum in HEADLESS_DATUMS:
+        for datum in () if calibrate_robot else HEADLESS_DATUMS:
             say(session.select_datum(datum))
             say(session.guide_from_model())
             say(session.auto_align(wait=True))
@@ -71,15 +92,17 @@ def run_headless(
     json_path: str | None = None,
     calibration: str | None = None,
     save_dataset: str | None = None,
+    calibrate_robot: bool = False,
 ) -> int:
     """Entry point for ``trimule serve --headless [--scenario FILE]``: 0 on success, 2 on a refused step.
 
     ``save_dataset``: a folder to write the session's own captures to (`Session.captured_observations`,
-    as a ``trimule-dataset/1`` folder), for ``calibrate/measure --dataset`` and ``compensate``."""
+    as a ``trimule-dataset/1`` folder), for ``calibrate/measure --dataset`` and ``compensate``.
+    ``calibrate_robot``: identify the robot at the station first (`run_workflow`)."""
     calibration_path = Path(calibration) if calibration else DEFAULT_CALIBRATION
     with Session(scenario=Path(scenario) if scenario else None, calibration_path=calibration_path) as session:
         try:
-            results = run_workflow(session)
+            results = run_workflow(session, calibrate_robot=calibrate_robot)
         except StepError as exc:
             print(f"trimule serve --headless: step refused: {exc}", file=sys.stderr)
             return 2

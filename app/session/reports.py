@@ -119,7 +119,7 @@ class Reports:
         if compensation is None:
             return ""
         fit, _ = compensation
-        datums = self._store.estimated_datums()
+        datums = self._store.compensation_datums
         return (
             f"M from {len(datums)} datum{'s' if len(datums) != 1 else ''} ({datums_text(datums)}), "
             f"{len(fit.distances)} points, best-fit residual rms {fit.rms * 1e3:.4f} mm, max {fit.max * 1e3:.4f} mm"
@@ -136,6 +136,15 @@ class Reports:
         camera_line = _calibrated_camera_text(self._hand_eye.result)
         if camera_line:
             lines.append(camera_line)
+        if st.robot_identified_at is not None:
+            lines.append(
+                f"Robot identified at S{st.robot_identified_at}: "
+                + (
+                    "Compensate goes through it."
+                    if st.robot_identified_at == st.station
+                    else "not used here (its datum poses are that station's); Calibrate robot here again."
+                )
+            )
         for key in STEPS:
             lines.append(f"{'[x]' if st.steps[key] else '[ ]'} {STEP_TITLES[key]}")
         if st.busy:

@@ -45,6 +45,8 @@ class SessionStatus:
     """The datum the guidance, capture and estimate work on (0 primary, 1 secondary)."""
     estimated_datums: tuple[int, ...] = ()
     """Datums of the current station estimated so far (they all enter Compensate), ascending."""
+    robot_identified_at: int | None = None
+    """The station the robot identification in force was made at (Calibrate robot here), or None."""
 
 
 class ChangeSignal:

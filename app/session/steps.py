@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from app.session.handeye import HandEye
     from app.session.motion import Motion
     from app.session.reports import Reports
+    from app.session.robot_id import RobotIdentificationStep
     from app.session.runner import StepRunner
     from app.session.state import Site
     from app.session.store import MeasurementStore
@@ -58,6 +59,9 @@ class WorkflowSteps:
         runner: the step worker the long steps run on.
         record: appends an event to the session log (``record(step, outcome, detail)``).
         changed: the session's change signal.
+        table_v_study: the Table V study the session offers.
+        robot: the robot identification (Compensate goes through it at the station it was made at;
+            a new hand-eye calibration drops it).
     """
 
     def __init__(
@@ -73,8 +77,10 @@ class WorkflowSteps:
         record: Callable[[str, str, str], None],
         changed: Callable[[], None],
         table_v_study: TableVStudy | None = None,
+        robot: RobotIdentificationStep | None = None,
     ) -> None:
         self._table_v_study = table_v_study
+        self._robot = robot
         self._site = site
         self._hand_eye = hand_eye
         self._store = store
@@ -296,21 +302,37 @@ class WorkflowSteps:
             )
 
     def compensate(self) -> str:
-        """One best-fit M (paper eq. 8, 4x4 in B) from the nominal and measured circle centres of every
-        estimated datum of the station (`app.pipeline.datum.fit_compensation`), and the compensated path."""
+        """One best-fit M (paper eq. 8, 4x4 in B) and the compensated path.
+
+        With the robot identified at this station (Calibrate robot here): M from the datum poses
+        identified with the robot and the joints through the identified model
+        (`app.pipeline.compensate.through_identified_robot`); the estimates measured with the
+        nominal robot are not mixed in (they hold the robot's error at their views, which the
+        identified model would correct a second time). Otherwise M from the nominal and measured
+        circle centres of every estimated datum (`app.pipeline.datum.fit_compensation`)."""
         from app.pipeline.compensate import compensated_trajectory, fit_compensation
 
         self._runner.require_idle("compensate")
-        estimates = self._store.estimates
-        measurements = [estimates[d] for d in sorted(estimates)]
-        if not measurements:
-            raise StepError(
-                "compensate", "estimate", "Compensate needs an estimated datum pose: click Estimate pose first."
-            )
-        fit = fit_compensation(measurements)
-        path = compensated_trajectory(self._site.station_index, fit.M)
-        self._store.set_compensation((fit, path))
-        summary = self._reports.fit_text()
+        identified = self._robot.here() if self._robot is not None else None
+        datums = None
+        if identified is not None:
+            fit, path = self._compensate_through(identified)
+            datums = sorted(identified.T_B_T)
+            source = f"the datums identified with the robot ({identified.path}), joints through the identified robot"
+            if self._store.truth is None and self._feed.simulated:  # nothing captured yet: the preview's truth
+                self._store.set_truth(self._feed.capture_now(with_truth=True)[1])
+        else:
+            estimates = self._store.estimates
+            measurements = [estimates[d] for d in sorted(estimates)]
+            if not measurements:
+                raise StepError(
+                    "compensate", "estimate", "Compensate needs an estimated datum pose: click Estimate pose first."
+                )
+            fit = fit_compensation(measurements)
+            path = compensated_trajectory(self._site.station_index, fit.M)
+            source = ""
+        self._store.set_compensation((fit, path), datums=datums)
+        summary = self._reports.fit_text() + (f"; {source}" if source else "")
         self._record("compensate", "ok", summary)
         if self._store.truth is None:  # a real camera: nothing to score the path against
             self._changed()
@@ -318,10 +340,27 @@ class WorkflowSteps:
         self.preview(_internal=True)
         return f"M computed: {summary}. Preview shown."
 
+    def _compensate_through(self, identified: Any) -> tuple[Any, np.ndarray]:
+        """(fit, commanded (K, 4, 4) T_B_E path) through the identified robot at this station."""
+        from app.pipeline.compensate import fit_to_job, theoretical_trajectory, through_identified_robot
+        from app.pipeline.job import station_job
+        from robot.errors import UnreachableError
+        from vision.marker import DEFAULT_LAYOUT
+
+        k = self._site.station_index
+        fit = fit_to_job(station_job(k), sorted(identified.T_B_T.items()), DEFAULT_LAYOUT.points_3d)
+        try:
+            path, _ = through_identified_robot(fit.M @ theoretical_trajectory(k)[1], identified.delta)
+        except UnreachableError as exc:
+            raise StepError(
+                "compensate", "reachable_path", f"Compensate: the identified robot cannot reach the path ({exc})."
+            ) from None
+        return fit, path
+
     def preview(self, *, _internal: bool = False) -> str:
         """Paths (theoretical, uncompensated, compensated) and per-hole errors scored against ground truth."""
         from app.pipeline.compensate import theoretical_trajectory
-        from app.station.scoring import executed_in_world, score_case
+        from app.station.scoring import executed_in_world, score_path
 
         compensation, truth = self._store.compensation, self._store.truth
         if compensation is None:
@@ -336,7 +375,7 @@ class WorkflowSteps:
         fit, path = compensation
         k = self._site.station_index
         labels, theory_B = theoretical_trajectory(k)
-        score = score_case(k, fit.M, truth)
+        score = score_path(k, path, truth)  # the path as commanded: M's, or through the identified robot
         paths = {  # in W: the nominal path where the planner means it, and where the robot really goes
             "theoretical": (np.asarray(truth.T_W_B_nominal) @ theory_B)[:, :3, 3],
             "uncompensated": executed_in_world(theory_B, truth)[:, :3, 3],
@@ -374,6 +413,7 @@ class WorkflowSteps:
             scenario = self._site.scenario
             result = calibrate_in_station(seed=scenario.seed, scenario=scenario)
             self._hand_eye.use(result, "calibrated in this session")
+            self._forget_robot()
             self._store.clear_estimates()
             self._record("calibration", "ok", result.summary())
             return "Hand-eye calibrated: " + result.summary()
@@ -381,11 +421,17 @@ class WorkflowSteps:
         future = self._runner.run_long("Calibrate hand-eye", run)
         return future.result() if wait else "Hand-eye calibration started (10-15 views in the simulated station)."
 
+    def _forget_robot(self) -> None:
+        """A new X: the robot identification started from the old one, so it goes too."""
+        if self._robot is not None:
+            self._robot.forget()
+
     def load_calibration(self, path: Path | str | None = None) -> str:
         """Load X from a calibration file (default `DEFAULT_CALIBRATION`, written by `trimule calibrate`)."""
         self._runner.require_idle("calibration")
         result, p = self._hand_eye.read(path)
         self._hand_eye.use(result, f"loaded from {p}")
+        self._forget_robot()
         self._store.clear_estimates()
         self._record("calibration", "loaded", str(p))
         self._changed()

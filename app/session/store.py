@@ -29,6 +29,7 @@ class MeasurementStore:
         self._estimates: dict[int, Any] = {}
         self._view_sets: dict[int, list[Any]] = {}
         self._compensation: Any = None
+        self._compensation_datums: list[int] | None = None
         self._preview: dict[str, Any] | None = None
         self.table_v: dict[str, Any] | None = None
         """The last Table V study (`app.study.paper_tables.TableVResult.as_dict`), or None; kept across moves."""
@@ -99,6 +100,12 @@ class MeasurementStore:
         with self._lock:
             self._capture, self._truth, self._detection = capture, truth, detection
 
+    def set_truth(self, truth: Any) -> None:
+        """The simulator's ground truth for the preview when nothing was captured (Compensate
+        through an identified robot needs no capture); scoring only, never the measurement."""
+        with self._lock:
+            self._truth = truth
+
     def add_estimate(self, measurement: Any) -> list[int]:
         """A datum's new estimate from one view: it replaces that datum's estimate and views.
         Returns the estimated datums, ascending."""
@@ -115,10 +122,21 @@ class MeasurementStore:
             self._estimates[datum] = fused
             self._compensation = self._preview = None
 
-    def set_compensation(self, compensation: Any) -> None:
-        """(fit, path), or anything the preview step is to find there (see `compensation`)."""
+    def set_compensation(self, compensation: Any, datums: list[int] | None = None) -> None:
+        """(fit, path), or anything the preview step is to find there (see `compensation`);
+        ``datums``: the datums M came from when they are not the estimates (the ones identified
+        with the robot)."""
         with self._lock:
             self._compensation = compensation
+            self._compensation_datums = None if datums is None else list(datums)
+
+    @property
+    def compensation_datums(self) -> list[int]:
+        """The datums the compensation in force came from (default: the estimated ones)."""
+        with self._lock:
+            if self._compensation_datums is not None:
+                return list(self._compensation_datums)
+            return sorted(self._estimates)
 
     def set_preview(self, preview: dict[str, Any]) -> None:
         with self._lock:

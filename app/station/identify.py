@@ -402,7 +402,8 @@ def observe_station(
             continue
         seconds += time.perf_counter() - tic
         pixels = measured.detection.centres_ideal_px - measured.pose.eccentricity_px
-        views.append(View(candidate.joints.actuated, candidate.datum, points, pixels, f"view{k}", candidate.joints))
+        q = station_sim.joints  # where the controller says it is: a driven robot may differ from the plan
+        views.append(View(q.actuated, candidate.datum, points, pixels, f"view{k}", q))
         first.setdefault(candidate.datum, capture.T_B_E @ X0 @ measured.pose.T_C_T)
         measured_poses[f"view{k}"] = measured.pose.T_C_T
         if progress:
@@ -467,7 +468,8 @@ def locate_datums(
             raise StationError(f"station {station}: datum {datum} not found in its locating view ({exc})") from None
         poses.append(capture.T_B_E @ X0 @ measured.pose.T_C_T)
         pixels = measured.detection.centres_ideal_px - measured.pose.eccentricity_px
-        views.append(View(plan.joints.actuated, datum, points, pixels, f"locate{datum}", plan.joints))
+        q = station_sim.joints
+        views.append(View(q.actuated, datum, points, pixels, f"locate{datum}", q))
     return (poses[0], poses[1]), tuple(views)
 
 
@@ -477,6 +479,11 @@ class PosingCell(Protocol):
 
     @property
     def robot(self) -> TriMule: ...
+
+    @property
+    def joints(self) -> JointState:
+        """The joints the controller reports after the last move (the views record these)."""
+        ...
 
     def set_joints(self, joints: JointState) -> None: ...
 
@@ -492,6 +499,7 @@ class StationIdentificationViews:
         views: the locating views, then the D-optimal tour's accepted views (joints and pixels).
         datums_B: both datums' poses in B located from the locating views (4x4, m), the fit's start.
         identifiable: the robot parameters the QR reduction keeps for the candidate set.
+        unidentifiable: the others, each with why (`robot.identification.reduce` report rows).
         images: images taken (locating + tour, refused ones included).
         refused: (candidate index, reason) of the tour images the detector refused.
         robot_seconds: robot time of the locating moves and the tour at the speed caps, s.
@@ -507,6 +515,7 @@ class StationIdentificationViews:
     robot_seconds: float
     planning_seconds: float
     detection_seconds: float
+    unidentifiable: tuple[dict[str, Any], ...] = ()
 
 
 def capture_identification_views(
@@ -554,6 +563,7 @@ def capture_identification_views(
         robot_seconds=robot_seconds(locate_poses + tour),
         planning_seconds=plan.planning_seconds,
         detection_seconds=observed.seconds,
+        unidentifiable=tuple(plan.reduction.report()["unidentifiable"]),
     )
 
 
@@ -667,6 +677,76 @@ def _hole_errors(
     return float(np.max(axes)), score.orientation_after_deg, (float(axes[0]), float(axes[1]), float(axes[2]))
 
 
+def identification_document(
+    station: int,
+    result: IdentificationResult,
+    identifiable: Sequence[str],
+    unidentifiable: Sequence[dict[str, Any]],
+    views: Sequence[View],
+    refused: Sequence[tuple[int, str]],
+    camera: CameraModel,
+    *,
+    layout_scale: float = 1.0,
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+) -> dict[str, Any]:
+    """The ``robot_calibration.json`` content of one identification (what `trimule calibrate
+    --robot` and the session's Calibrate robot here both write; the CLI adds its held-out checks
+    and timings): the identified parameters with σ and units, the unidentifiable ones with why,
+    X, both datum poses in B (m), K and the distortion, the print scale, the prior, the views
+    used (with their joints) and rejected (refused by the detector: ``refused`` as (candidate
+    index, reason); outliers of the fit).
+
+    ``camera``: the camera the views were measured with (its ``dist`` is the file's); ``layout_scale``:
+    the print scale the views were measured at (the fit's factor multiplies it)."""
+    prior_sigma = identification_prior(robot_accuracy_mm)
+    return {
+        "format": ROBOT_CALIBRATION_FORMAT,
+        "version": ROBOT_CALIBRATION_VERSION,
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "station": station,
+        "model": "robot.identification.model: TriMule geometric errors (linkage points, strut offsets, joint zeros, "
+        "wrist offsets and axis misalignments, tool offset); values are errors from robot/trimule.toml",
+        "units": "m and rad (each parameter's unit is given)",
+        "parameters": {
+            n: {
+                "value": float(result.delta[PARAMETER_NAMES.index(n)]),
+                "sigma": float(result.sigma[PARAMETER_NAMES.index(n)]),
+                "unit": "m" if PARAMETERS[PARAMETER_NAMES.index(n)].kind == "length" else "rad",
+            }
+            for n in identifiable
+        },
+        "unidentifiable": list(unidentifiable),
+        "robot_accuracy_mm": robot_accuracy_mm,
+        "prior_sigma": {"length_m": float(prior_sigma[0]), "angle_rad": float(prior_sigma[0])},
+        "T_E_C": result.X.tolist(),
+        "sigma_T_E_C": {"translation_m": result.sigma_X[:3].tolist(), "rotation_rad": result.sigma_X[3:].tolist()},
+        "T_B_T": [T.tolist() for T in result.T_B_T],
+        "sigma_T_B_T": [{"translation_m": s[:3].tolist(), "rotation_rad": s[3:].tolist()} for s in result.sigma_datums],
+        "K": result.camera.K.tolist(),
+        "dist": camera.dist_array.tolist(),
+        "residual_dist": result.camera.dist.tolist(),
+        "intrinsics_note": "K refined with the robot; dist is the self-calibration's, residual_dist (k1 k2 p1 p2 "
+        "k3) the small correction estimated on its undistorted pixels",
+        "sigma_intrinsics": dict(
+            zip(INTRINSIC_NAMES, (result.sigma_intrinsics if result.sigma_intrinsics is not None else []), strict=False)
+        ),
+        "target_scale": layout_scale * result.target_scale,
+        "sigma_target_scale": result.sigma_target_scale,
+        "target_scale_note": "the marker's print scale estimated with the robot (the self-calibration's, "
+        "taken from the nominal robot's motion, is the start)",
+        "reprojection_rms_px": result.rms_px,
+        "views_used": [
+            {"name": v.name, "datum": v.datum, "joints": [float(x) for x in v.q], "rms_px": result.view_rms_px[v.name]}
+            for v in views
+            if v.name not in {o.name for o in result.outliers}
+        ],
+        "views_rejected": [{"name": f"view{k}", "reason": reason} for k, reason in refused]
+        + [
+            {"name": o.name, "reason": f"outlier: {o.rms_px:.3f} px > {o.threshold_px:.3f} px"} for o in result.outliers
+        ],
+    }
+
+
 def calibrate_robot_in_station(
     *,
     station: int = 0,
@@ -691,7 +771,7 @@ def calibrate_robot_in_station(
     from app.station.calibration import plan_views as calibration_views
     from app.station.station import SimStation
 
-    prior_sigma = identification_prior(robot_accuracy_mm)  # refuses a bad setting before any rendering
+    identification_prior(robot_accuracy_mm)  # refuses a bad setting before any rendering
     levels = uncalibrated_levels() if levels is None else levels
     if errors is None:
         errors = None if levels.is_ideal else draw_cell_errors(levels, seed)
@@ -754,64 +834,32 @@ def calibrate_robot_in_station(
     transfer = None
     if held_out_station is not None and errors is not None and errors.robot is not None:
         transfer = transfer_to_station(held_out_station, seed, errors, model, result, camera, layout, progress=progress)
-    names = list(plan.reduction.identifiable)
-    document: dict[str, Any] = {
-        "format": ROBOT_CALIBRATION_FORMAT,
-        "version": ROBOT_CALIBRATION_VERSION,
-        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "station": station,
-        "model": "robot.identification.model: TriMule geometric errors (linkage points, strut offsets, joint zeros, "
-        "wrist offsets and axis misalignments, tool offset); values are errors from robot/trimule.toml",
-        "units": "m and rad (each parameter's unit is given)",
-        "parameters": {
-            n: {
-                "value": float(result.delta[PARAMETER_NAMES.index(n)]),
-                "sigma": float(result.sigma[PARAMETER_NAMES.index(n)]),
-                "unit": "m" if PARAMETERS[PARAMETER_NAMES.index(n)].kind == "length" else "rad",
-            }
-            for n in names
-        },
-        "unidentifiable": plan.reduction.report()["unidentifiable"],
-        "robot_accuracy_mm": robot_accuracy_mm,
-        "prior_sigma": {"length_m": float(prior_sigma[0]), "angle_rad": float(prior_sigma[0])},
-        "T_E_C": result.X.tolist(),
-        "sigma_T_E_C": {"translation_m": result.sigma_X[:3].tolist(), "rotation_rad": result.sigma_X[3:].tolist()},
-        "T_B_T": [T.tolist() for T in result.T_B_T],
-        "sigma_T_B_T": [{"translation_m": s[:3].tolist(), "rotation_rad": s[3:].tolist()} for s in result.sigma_datums],
-        "K": result.camera.K.tolist(),
-        "dist": camera.dist_array.tolist(),
-        "residual_dist": result.camera.dist.tolist(),
-        "intrinsics_note": "K refined with the robot; dist is the self-calibration's, residual_dist (k1 k2 p1 p2 "
-        "k3) the small correction estimated on its undistorted pixels",
-        "sigma_intrinsics": dict(
-            zip(INTRINSIC_NAMES, (result.sigma_intrinsics if result.sigma_intrinsics is not None else []), strict=False)
-        ),
-        "target_scale": layout_scale * result.target_scale,
-        "sigma_target_scale": result.sigma_target_scale,
-        "target_scale_note": "the marker's print scale estimated with the robot (the self-calibration's, "
-        "taken from the nominal robot's motion, is the start)",
-        "reprojection_rms_px": result.rms_px,
-        "views_used": [
-            {"name": v.name, "datum": v.datum, "joints": [float(x) for x in v.q], "rms_px": result.view_rms_px[v.name]}
-            for v in views
-            if v.name not in {o.name for o in result.outliers}
-        ],
-        "views_rejected": [{"name": f"view{k}", "reason": reason} for k, reason in observed.refused]
-        + [
-            {"name": o.name, "reason": f"outlier: {o.rms_px:.3f} px > {o.threshold_px:.3f} px"} for o in result.outliers
-        ],
-        "held_out": held_out,
-        "images": len(locate) + len(plan.chosen),
-        "robot_seconds": robot_time,
-        "compute_seconds": compute,
-        "compute_seconds_parts": {
-            "planning": plan.planning_seconds,
-            "detection": observed.seconds,
-            "estimation": result.seconds,
-            "estimation_cpu": result.cpu_seconds,
-        },
-        "without_identification_rms_px": without.rms_px,
-    }
+    document = identification_document(
+        station,
+        result,
+        list(plan.reduction.identifiable),
+        plan.reduction.report()["unidentifiable"],
+        views,
+        observed.refused,
+        camera,
+        layout_scale=layout_scale,
+        robot_accuracy_mm=robot_accuracy_mm,
+    )
+    document.update(
+        {
+            "held_out": held_out,
+            "images": len(locate) + len(plan.chosen),
+            "robot_seconds": robot_time,
+            "compute_seconds": compute,
+            "compute_seconds_parts": {
+                "planning": plan.planning_seconds,
+                "detection": observed.seconds,
+                "estimation": result.seconds,
+                "estimation_cpu": result.cpu_seconds,
+            },
+            "without_identification_rms_px": without.rms_px,
+        }
+    )
     return RobotCalibrationRun(document, hole, normal, hole_axes_mm=axes, held_out_station=transfer)
 
 

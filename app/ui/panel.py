@@ -170,7 +170,11 @@ class ClientPanel:
             self._datum.on_update(self._on_datum)
             self._datum_mirror = Mirror(self._datum)
             stages = {
-                "1 Hand-eye": {"Calibrate hand-eye": session.calibrate, "Load calibration": session.load_calibration},
+                "1 Calibrate": {
+                    "Calibrate hand-eye": session.calibrate,
+                    "Load calibration": session.load_calibration,
+                    "Calibrate robot here": session.calibrate_robot,
+                },
                 "2 Aim": {"Guide": session.guide, "Auto-align": session.auto_align},
                 "3 Measure": {
                     "Capture marker": session.capture,

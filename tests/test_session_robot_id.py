@@ -1,0 +1,118 @@
+"""Calibrate robot here (`app.session.robot_id`): the session identifies the robot at its station,
+saves ``robot_calibration.json`` and compensates through it; the headless run prints its progress;
+the refusals name what is missing and write nothing."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from app.pipeline.robot_calibration import load_robot_calibration
+from app.session import Session, StepError
+from app.session.headless import run_workflow
+
+VIEWS = 12
+"""Identification images (the product's default is 40): the fewest the step takes, for time."""
+
+
+def _worst(session: Session) -> tuple[float, float]:
+    """(worst-axis, worst in-plane x/y) hole error after compensation, mm, from the preview."""
+    holes = session.results()["holes"]
+    return max(max(h["after_mm"]) for h in holes), max(max(h["after_mm"][:2]) for h in holes)
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    """A headless run with Calibrate robot here on an uncalibrated robot (0.5 mm RMS, station 1):
+    (session, what it printed, the robot calibration file, the preview's figures)."""
+    folder = tmp_path_factory.mktemp("robot_id")
+    scenario = folder / "uncalibrated.toml"
+    scenario.write_text('name = "u"\nstation = 1\nseed = 3\n[errors]\nprofile = "uncalibrated"\n')
+    out = folder / "robot_calibration.json"
+    session = Session(scenario=scenario, calibration_path=None, spacemouse=False, robot_calibration_path=out)
+    printed = io.StringIO()
+    original = session.calibrate_robot
+    session.calibrate_robot = lambda **kw: original(**{**kw, "views": VIEWS})  # the headless run's call, fewer views
+    run_workflow(session, out=printed, calibrate_robot=True)
+    session.calibrate_robot = original
+    yield session, printed.getvalue(), out, _worst(session)
+    session.close()
+
+
+def test_headless_run_prints_the_progress_and_compensates_through_the_identified_robot(identified) -> None:
+    session, printed, out, _ = identified
+    lines = printed.splitlines()
+    progress = [ln for ln in lines if ln.startswith("Calibrate robot here: view ")]
+    assert len(progress) >= VIEWS - 4  # one line per tour view, as it is measured
+    assert any(ln.startswith("Robot identified at S1:") and str(out) in ln for ln in lines)
+    assert any("joints through the identified robot" in ln for ln in lines)
+    loaded = load_robot_calibration(out)  # the file the CLI's compensate reads too
+    assert loaded.station == 1 and set(loaded.T_B_T) == {0, 1}
+    assert {"L_t", "zero.A"} <= set(loaded.unidentifiable)
+    status = session.status()
+    assert status.robot_identified_at == 1 and status.steps["estimate"] and status.steps["preview"]
+    assert "Robot identified at S1: Compensate goes through it." in session.steps_md()
+
+
+def test_identification_beats_the_nominal_robot_in_the_plate_plane(identified) -> None:
+    session, _, _, (worst, in_plane) = identified
+    # The same session without it: the datums estimated with the nominal robot.
+    session.robot_id.forget()
+    with pytest.raises(StepError) as refused:
+        session.compensate()
+    assert refused.value.missing == "estimate"
+    session.set_deadman(True)
+    for datum in (0, 1):
+        session.select_datum(datum)
+        session.guide_from_model()
+        session.capture()
+        session.estimate()
+    session.compensate()
+    worst_nominal, in_plane_nominal = _worst(session)
+    # Measured (12 views, seed 3, S1): in the plane 0.206 mm identified against 0.454 mm nominal;
+    # worst axis 0.273 against 0.454 mm (the rest is depth: the tool length, which no camera sees).
+    assert in_plane < 0.75 * in_plane_nominal
+    assert worst < worst_nominal
+
+
+def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "robot_calibration.json"
+    with Session(calibration_path=None, spacemouse=False, robot_calibration_path=out) as session:
+        with pytest.raises(StepError) as no_x:
+            session.calibrate_robot(views=VIEWS, wait=True)
+        assert no_x.value.missing == "calibration" and "Calibrate robot here" in str(no_x.value)
+        for views in (5, 41, 12.5, "12"):
+            with pytest.raises(StepError) as bad:
+                session.calibrate_robot(views=views, wait=True)
+            assert "Views" in str(bad.value)
+        for accuracy in (0, -1, float("nan"), 11, "0.05", True):
+            with pytest.raises(StepError) as bad:
+                session.calibrate_robot(views=VIEWS, robot_accuracy_mm=accuracy, wait=True)
+            assert bad.value.missing == "valid_robot_accuracy"
+        session.estop()
+        with pytest.raises(StepError) as stopped:
+            session.calibrate_robot(views=VIEWS, wait=True)
+        assert stopped.value.missing == "estop_clear"
+    assert not out.exists()
+    calibration = tmp_path / "calibration.json"
+    calibration.write_text("{}")
+    with Session(calibration_path=calibration, spacemouse=False, robot_calibration_path=calibration) as session:
+        with pytest.raises(StepError) as clash:
+            session.calibrate_robot(views=VIEWS, wait=True)
+        assert clash.value.missing == "output_path"
+    assert calibration.read_text() == "{}"
+
+
+def test_a_new_hand_eye_calibration_or_another_station_drops_it(identified) -> None:
+    session, _, _, _ = identified
+    if session.robot_id.identified is None:  # the comparison test forgot it: identify again
+        session.calibrate_robot(views=VIEWS, wait=True)
+    session.move_to_station(2)
+    assert session.robot_id.here() is None and session.status().robot_identified_at == 1
+    assert "not used here" in session.steps_md()
+    session.move_to_station(1)
+    assert session.robot_id.here() is not None
+    session.calibrate(wait=True)
+    assert session.robot_id.identified is None and session.status().robot_identified_at is None
