@@ -160,8 +160,8 @@ def test_calibrate_robot_refuses_a_bad_robot_accuracy_before_rendering(value: st
 def test_the_prior_follows_the_stated_robot_accuracy_and_the_study_states_the_profiles_class() -> None:
     from dataclasses import replace
 
+    from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM, identification_prior
     from app.station.cell_errors import load_profile
-    from app.station.identify import DEFAULT_ROBOT_ACCURACY_MM, identification_prior
     from app.study.trial import study_robot_accuracy_mm
 
     assert identification_prior(0.05) == pytest.approx(identification_prior() / 10.0)

@@ -158,8 +158,9 @@ class RobotIdentificationStep:
         )
 
     def _identify(self, X: np.ndarray, count: int, accuracy_mm: float) -> str:
+        from app.pipeline.robot_identification import fit_identification, identification_document
         from app.station.errors import StationError
-        from app.station.identify import capture_identification_views, fit_identification, identification_document
+        from app.station.identify import capture_identification_views
         from app.station.station import SimStation
         from app.system.files import write_text_atomic
         from robot.errors import RobotError

@@ -45,9 +45,10 @@ from app.pipeline.calibrate import calibrate_views
 from app.pipeline.compensate import fit_compensation, fit_to_job, theoretical_trajectory, through_identified_robot
 from app.pipeline.datum import DatumMeasurement, Intrinsics, T_B_T_nominal, fuse_datum, measure_datum
 from app.pipeline.job import station_job
+from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM, fit_identification
 from app.station import Capture
 from app.station.board_views import BoardCapture
-from app.station.identify import DEFAULT_ROBOT_ACCURACY_MM, StationIdentificationViews, fit_identification
+from app.station.identify import StationIdentificationViews
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
 from vision.detect import to_grey

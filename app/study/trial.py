@@ -25,16 +25,12 @@ import cv2
 import numpy as np
 
 from app.pipeline.datum import DATUM_AZIMUTHS, FUSION_TILTS, Intrinsics, T_B_T_nominal
+from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM
 from app.station import Capture, SimStation
 from app.station.calibration import T_E_C_DESIGN, plan_views
 from app.station.cell_errors import ErrorLevels
 from app.station.errors import StationError
-from app.station.identify import (
-    DEFAULT_ROBOT_ACCURACY_MM,
-    MAX_VIEWS,
-    StationIdentificationViews,
-    capture_identification_views,
-)
+from app.station.identify import MAX_VIEWS, StationIdentificationViews, capture_identification_views
 from app.station.planning import plan_look_at
 from app.station.scoring import score_case, score_path
 from app.station.true_robot import tcp_nonrigid_rms_error, tcp_rms_error, workspace_sample
@@ -64,7 +60,7 @@ class TrialSpec:
         identification_views: images of the robot identification at each case's station (≤ 40),
             taken when a method identifies (``ours``).
         robot_accuracy_mm: the robot's stated RMS accuracy, the identification's prior (the operator's
-            setting, `app.station.identify.DEFAULT_ROBOT_ACCURACY_MM`; the study gives the class
+            setting, `app.pipeline.robot_identification.DEFAULT_ROBOT_ACCURACY_MM`; the study gives the class
             of robot the profile simulates, `study_robot_accuracy_mm`).
         tag: which part of the study this trial belongs to ("" main study, else a budget source).
     """
