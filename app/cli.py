@@ -145,7 +145,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="identify the robot's geometry in the simulated station (default --out robot_calibration.json)",
     )
-    c.add_argument("--station", type=int, default=0, help="with --robot: the station to identify at")
+    c.add_argument(
+        "--calibration",
+        help="with --robot --dataset: the hand–eye calibration file to start from (X; K/dist when it has them)",
+    )
+    c.add_argument("--station", type=int, default=0, help="with --robot: the station to identify at (or the dataset's)")
     c.add_argument(
         "--held-out-station", type=int, default=None, help="with --robot: also use the parameters at this station"
     )
@@ -356,13 +360,27 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         run_bench(quick=args.quick, json_path=args.json_path)
         return 0
+    if args.command == "calibrate" and args.calibration and not (args.robot and args.dataset):
+        raise OSError("--calibration is for --robot --dataset (the hand–eye calibration the identification starts from)")
+    if args.command == "calibrate" and args.robot and args.dataset:
+        from app.dataset.errors import DatasetError
+        from app.pipeline.robot_identification import run_calibrate_robot_dataset
+
+        if not args.calibration:
+            raise DatasetError("--robot --dataset: give --calibration FILE (the hand–eye calibration to start from)")
+        if args.scenario or args.seed is not None or args.held_out_station is not None:
+            raise DatasetError("--robot --dataset: drop --scenario, --seed and --held-out-station (simulator only)")
+        run_calibrate_robot_dataset(
+            args.dataset,
+            args.calibration,
+            "robot_calibration.json" if args.out == "calibration.json" else args.out,
+            station=args.station,
+            robot_accuracy_mm=args.robot_accuracy_mm,
+            allow_outside_images=args.allow_outside_images,
+        )
+        return 0
     if args.command == "calibrate" and args.robot:
         from app.station.identify import run_calibrate_robot
-
-        if args.dataset:
-            from app.dataset.errors import DatasetError
-
-            raise DatasetError("--robot --dataset: identification from a dataset's `joints` is not built yet")
 
         scenario = None
         if args.scenario:

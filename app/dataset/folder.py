@@ -34,7 +34,7 @@ FORMAT = "trimule-dataset/1"
 DATASET_FILE = "dataset.json"
 MANIFEST_FILE = ".trimule-manifest.json"
 _TOP_KEYS = {"format", "units", "camera", "target", "views", "name", "notes", "source"}
-_VIEW_KEYS = {"image", "robot_pose", "T_C_T", "name", "datum", "role"}
+_VIEW_KEYS = {"image", "robot_pose", "T_C_T", "name", "datum", "role", "joints"}
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,8 @@ class DatasetView:
         T_C_T: target pose measured by another system (4x4, metres) or None.
         datum: which datum the view looks at (0 primary, 1 secondary) when the file says so.
         role: free label (``calibration``, ``datum``) when the file says so.
+        joints: the controller's actuated joints ``(rho1, rho2, rho3, A, C)`` (5,), m and rad
+            (the file's ``joints``: the struts in ``units``, A and C in radians), or None.
     """
 
     index: int
@@ -74,6 +76,7 @@ class DatasetView:
     T_C_T: np.ndarray | None
     datum: int | None = None
     role: str | None = None
+    joints: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -226,7 +229,13 @@ def _view(root: Path, k: int, v: object, scale: float, proj: dict[str, float]) -
     name = v.get("name") or (Path(v["image"]).name if image is not None else f"view_{k}")
     if not isinstance(name, str):
         raise DatasetError(f"{where}.name: expected a string, got {name!r}")
-    return DatasetView(k, name, image, T_B_E, T_C_T, datum, role)
+    joints = None
+    if "joints" in v:
+        joints = numbers(v["joints"], (5,), f"{where}.joints")
+        joints[:3] *= scale  # the struts in the file's units; A and C in radians
+        if np.abs(joints[3:]).max() > 4 * np.pi:
+            raise DatasetError(f"{where}.joints: A and C are radians; {joints[3:].tolist()} looks like degrees")
+    return DatasetView(k, name, image, T_B_E, T_C_T, datum, role, joints)
 
 
 def read_dataset(root: str | os.PathLike[str], *, allow_outside_images: bool = False) -> Dataset:

@@ -59,6 +59,8 @@ def save_observations(
             view["datum"] = int(obs.datum)
         if obs.role is not None:
             view["role"] = obs.role
+        if obs.joints is not None:  # the controller's actuated joints, m and rad (units "m")
+            view["joints"] = [float(x) for x in obs.joints.actuated]
         views.append(view)
     doc = {
         "format": FORMAT,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -155,3 +156,171 @@ def identification_document(
             {"name": o.name, "reason": f"outlier: {o.rms_px:.3f} px > {o.threshold_px:.3f} px"} for o in result.outliers
         ],
     }
+
+
+# --------------------------------------------------------------------------- from a dataset
+
+MIN_DATASET_VIEWS = 12
+"""Fewest measured views with ``joints`` a dataset identification takes (the simulated routine's
+minimum, `app.station.identify.MIN_VIEWS`)."""
+
+JOINTS_POSE_TOLERANCE = (1e-3, math.radians(0.1))
+"""A view whose ``robot_pose`` and nominal FK of its ``joints`` differ by more (m, rad) is refused:
+the two cannot both be the controller's report of one pose."""
+
+
+def dataset_views(
+    observations: Sequence[Any],
+    X0: np.ndarray,
+    camera: CameraModel,
+    layout: Any,
+    *,
+    model: IdentificationModel | None = None,
+) -> tuple[list[View], dict[int, np.ndarray], list[tuple[str, str]]]:
+    """The identification views of a dataset's observations that carry ``joints``.
+
+    Each image is measured (`vision.pose.measure_marker`, the layout at the calibration's print
+    scale); a view the detector refuses is listed, not used. The start of each datum's pose in B
+    is its first view's ``T_B_E · X0 · T_C_T`` (nominal FK of the joints).
+
+    Returns:
+        (views, {datum id: T_B_T start (4x4, m)}, [(view name, why refused)]).
+
+    Raises:
+        DatasetError: a view with ``joints`` has no image or no ``datum``, or its ``robot_pose``
+            disagrees with its joints (`JOINTS_POSE_TOLERANCE`), named by the view.
+    """
+    from app.dataset.errors import DatasetError
+    from vision.exceptions import VisionError
+    from vision.pose import measure_marker
+
+    model = model or IdentificationModel()
+    views: list[View] = []
+    starts: dict[int, np.ndarray] = {}
+    refused: list[tuple[str, str]] = []
+    for obs in observations:
+        if obs.joints is None:
+            continue
+        where = f"view {obs.name}"
+        if obs.rgb is None:
+            raise DatasetError(f"{where}: joints without an image (identification measures the marker in it)")
+        if obs.datum is None:
+            raise DatasetError(f"{where}.datum: needed with joints (which datum's marker the view shows: 0 or 1)")
+        T_B_E = model.nominal.tool_pose(obs.joints)
+        if obs.T_B_E is not None:
+            off = float(np.linalg.norm(obs.T_B_E[:3, 3] - T_B_E[:3, 3]))
+            turn = math.acos(max(-1.0, min(1.0, (float(np.trace(obs.T_B_E[:3, :3].T @ T_B_E[:3, :3])) - 1) / 2)))
+            if off > JOINTS_POSE_TOLERANCE[0] or turn > JOINTS_POSE_TOLERANCE[1]:
+                raise DatasetError(
+                    f"{where}: robot_pose and the nominal FK of joints differ by {off * 1e3:.2f} mm / "
+                    f"{math.degrees(turn):.3f}° (more than 1 mm / 0.1°): not one pose"
+                )
+        try:
+            measured = measure_marker(obs.rgb, camera, layout=layout)
+        except VisionError as exc:
+            refused.append((obs.name, str(exc)))
+            continue
+        pixels = measured.detection.centres_ideal_px - measured.pose.eccentricity_px
+        views.append(View(obs.joints.actuated, int(obs.datum), layout.points_3d, pixels, obs.name, obs.joints))
+        starts.setdefault(int(obs.datum), T_B_E @ X0 @ measured.pose.T_C_T)
+    return views, starts, refused
+
+
+def dataset_identifiable(views: Sequence[View], n_datums: int, model: IdentificationModel | None = None) -> Any:
+    """The QR reduction (`robot.identification.reduction.reduce_parameters`) over ``views``: which
+    parameters these poses identify, and why the others are not."""
+    from robot.identification.reduction import ViewJacobian, observation_jacobian, reduce_parameters
+
+    model = model or IdentificationModel()
+    q = np.array([v.q for v in views])
+    poses, jacobians = model.pose_jacobians(q, seeds=[v.seed for v in views])
+    rows = [ViewJacobian(T, J, v.datum) for T, J, v in zip(poses, jacobians, views, strict=True)]
+    return reduce_parameters(observation_jacobian(rows, n_datums))
+
+
+def run_calibrate_robot_dataset(
+    dataset: str,
+    calibration: str,
+    out: str,
+    *,
+    station: int = 0,
+    robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    allow_outside_images: bool = False,
+) -> dict[str, Any]:
+    """`trimule calibrate --robot --dataset DIR --calibration FILE`: the robot identified from a
+    dataset's views with ``joints`` (the controller's joint values), started from the hand–eye
+    calibration FILE (X, and its camera and print scale when it has them, else the dataset's
+    camera); writes ``robot_calibration.json`` atomically. ``station``: the track station the views
+    were taken at (the file's datum poses are that station's). Returns the document.
+
+    Raises:
+        DatasetError: too few measured views with joints, no view of datum 0, a bad view (named),
+            or ``--out`` naming an input.
+    """
+    from app.dataset.errors import DatasetError
+    from app.dataset.folder import read_dataset
+    from app.dataset.observations import dataset_camera, observations
+    from app.pipeline.measure import load_calibration_file
+    from app.system.files import write_json_atomic
+    from vision.marker import DEFAULT_LAYOUT, scaled_layout
+
+    target = Path(out)
+    if target.is_dir():
+        raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
+    if target.resolve() == Path(calibration).resolve():
+        raise DatasetError(f"--out {out} is the --calibration file: an output never overwrites an input")
+    if not (math.isfinite(robot_accuracy_mm) and 0 < robot_accuracy_mm <= 10):
+        raise DatasetError(f"--robot-accuracy-mm {robot_accuracy_mm}: expected the robot's RMS accuracy, 0..10 mm")
+    ds = read_dataset(dataset, allow_outside_images=allow_outside_images)
+    if target.resolve().is_relative_to(ds.root.resolve()):
+        raise DatasetError(f"--out {out} is inside the dataset {dataset}: write the robot calibration elsewhere")
+    cal = load_calibration_file(calibration)
+    if cal["X"] is None:
+        raise DatasetError(f"--calibration {calibration}: holds no hand–eye X (an intrinsics-only file)")
+    camera = cal.get("camera") or dataset_camera(ds)
+    if camera is None:
+        raise DatasetError(f"--calibration {calibration} and --dataset {dataset}: neither gives the camera's K")
+    with_joints = [v for v in ds.views if v.joints is not None]
+    if len(with_joints) < MIN_DATASET_VIEWS:
+        raise DatasetError(
+            f"--dataset {dataset}: {len(with_joints)} views carry joints; the identification needs at least "
+            f"{MIN_DATASET_VIEWS}"
+        )
+    layout = scaled_layout(DEFAULT_LAYOUT, cal["target_scale"])
+    X0 = np.asarray(cal["X"], dtype=float)
+    views, starts, refused = dataset_views(observations(ds, with_joints, camera), X0, camera, layout)
+    if len(views) < MIN_DATASET_VIEWS:
+        raise DatasetError(
+            f"--dataset {dataset}: {len(views)} views with joints measured ({len(refused)} refused); "
+            f"the identification needs at least {MIN_DATASET_VIEWS}"
+        )
+    if 0 not in starts:
+        raise DatasetError(
+            f"--dataset {dataset}: no measured view of datum 0 (the primary) among the views with joints"
+        )
+    datums = [starts[d] for d in sorted(starts)]
+    if sorted(starts) not in ([0], [0, 1]):
+        raise DatasetError(f"--dataset {dataset}: datums {sorted(starts)}: expected 0, or 0 and 1")
+    reduction = dataset_identifiable(views, len(datums))
+    result = fit_identification(views, reduction.identifiable, X0, datums, camera, robot_accuracy_mm=robot_accuracy_mm)
+    doc = identification_document(
+        station,
+        result,
+        reduction.identifiable,
+        reduction.report()["unidentifiable"],
+        views,
+        [],
+        camera,
+        layout_scale=cal["target_scale"],
+        robot_accuracy_mm=robot_accuracy_mm,
+    )
+    doc["source"] = f"trimule calibrate --robot --dataset {dataset} --calibration {calibration}"
+    doc["views_rejected"] = [{"name": n, "reason": r} for n, r in refused] + doc["views_rejected"]
+    write_json_atomic(out, doc)
+    print(
+        f"robot identification from {ds.root}: {len(reduction.identifiable)} parameters, "
+        f"{len(doc['unidentifiable'])} unidentifiable, {result.rms_px:.4f} px RMS over {len(views)} views "
+        f"({len(refused)} refused, {len(result.outliers)} outliers)"
+    )
+    print(f"wrote {out}")
+    return doc
