@@ -361,7 +361,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         run_bench(quick=args.quick, json_path=args.json_path)
         return 0
     if args.command == "calibrate" and args.calibration and not (args.robot and args.dataset):
-        raise OSError("--calibration is for --robot --dataset (the hand–eye calibration the identification starts from)")
+        raise OSError("--calibration is for --robot --dataset (the hand–eye calibration to identify from)")
     if args.command == "calibrate" and args.robot and args.dataset:
         from app.dataset.errors import DatasetError
         from app.pipeline.robot_identification import run_calibrate_robot_dataset

@@ -63,7 +63,7 @@ class HandEye:
             raise StepError(
                 step,
                 "calibration",
-                f"{STEP_TITLES.get(step, step)} needs the hand-eye calibration X: "
+                f"{STEP_TITLES.get(step, step).removesuffix(' (optional)')} needs the hand-eye calibration X: "
                 "click Calibrate hand-eye or Load calibration first.",
             )
         return X
