@@ -25,6 +25,11 @@ a profile of where the time goes, per camera frame on the server and per second 
 * ``ui_browser_decode_ms``: the page decoding the last frame's JPEG (``createImageBitmap``, median
   of 5);
 * ``ui_3d_frames_hz``: 3D frames the page drew per second (WebGL clears of the scene canvas);
+* ``ui_main_thread_gap_p95_ms``: the p95 gap of a 10 ms timer in the page, i.e. how long its main
+  thread is blocked at a time. With ``--disable-gpu`` Chromium composites in software and reads
+  the WebGL canvas back every 3D frame (a Chrome trace: ``LayerTreeHost::DoUpdateLayers`` →
+  ``GLES2::ReadPixels`` → ``WaitForGetOffset``, 270–360 ms at 1400x900), so the main thread waits
+  out the whole SwiftShader frame, and the images that arrive meanwhile reach the DOM as one;
 * ``ui_cpu_renderer``, ``ui_cpu_gpu``, ``ui_cpu_browser``, ``ui_cpu_server``: CPU seconds per second
   of Chromium's renderer (JavaScript, React, decoding, WebGL command encoding), its GPU process
   (SwiftShader: the 3D redraw's rasterisation and the page's compositing), its browser process and
@@ -41,6 +46,10 @@ import time
 _COUNT_JS = """() => {
   window.__frames = 0;
   window.__clears = 0;
+  // The page's main thread: a 10 ms timer's gaps are the time it was blocked (long tasks).
+  window.__gaps = [];
+  let last = performance.now();
+  setInterval(() => { const t = performance.now(); window.__gaps.push(t - last); last = t; }, 10);
   const canvases = [...document.querySelectorAll('canvas')];
   const scene = canvases.sort((a, b) => b.width * b.height - a.width * a.height)[0];
   const gl = scene && (scene.getContext('webgl2') || scene.getContext('webgl'));
@@ -188,7 +197,7 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: floa
                 phase = int((time.perf_counter() - t0) / 1.0) % 2  # 1 s each way
                 session.teleop.set_jog(linear_B=(speed if phase == 0 else -speed, 0.0, 0.0))
                 time.sleep(0.05)
-            frames, clears = page.evaluate("() => [window.__frames, window.__clears]")
+            frames, clears, gaps = page.evaluate("() => [window.__frames, window.__clears, window.__gaps]")
             pushed1, t1 = app.frames_pushed, time.perf_counter()
             cpu1 = _process_cpu_s()
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -209,6 +218,7 @@ def _measure(quick: bool, viewport: tuple[int, int], url_query: str, speed: floa
         "ui_image_kb": round(_median(image_bytes) / 1e3, 1),
         "ui_browser_decode_ms": round(float(decode_ms), 2) if decode_ms is not None else float("nan"),
         "ui_3d_frames_hz": round(clears / dt, 2),
+        "ui_main_thread_gap_p95_ms": round(sorted(gaps)[int(0.95 * (len(gaps) - 1))], 1) if gaps else float("nan"),
         "ui_load_1min": round(load, 2),
     }
     for kind, key in (("renderer", "ui_cpu_renderer"), ("gpu-process", "ui_cpu_gpu"), ("browser", "ui_cpu_browser")):
