@@ -15,6 +15,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -76,6 +77,19 @@ def test_pose_set_is_d_optimal_within_budget_and_spans_the_drilling_joints() -> 
     for _ in range(5):
         pick = rng.choice(len(rows), MAX_VIEWS, replace=False)
         assert np.linalg.slogdet(information(rows, pick, ridge))[1] < plan.selection.log_det
+
+
+def test_fewer_reachable_candidates_than_asked_plans_them_all_down_to_the_minimum() -> None:
+    """Datums far from nominal can leave fewer reachable views than asked (the 100-trial study
+    lost 6 of 300 identifications so): the plan takes them all, and refuses below the minimum."""
+    from app.station.identify import MIN_TOUR_VIEWS
+
+    plan = station_plan()
+    few = [plan.candidates[k] for k in plan.chosen[:20]]
+    smaller = plan_identification(0, T_E_C_MOUNT, count=MAX_VIEWS - 2, candidates=few)
+    assert sorted(smaller.chosen) == list(range(20))
+    with pytest.raises(ValueError, match=f"needs {MIN_TOUR_VIEWS}"):
+        plan_identification(0, T_E_C_MOUNT, count=MAX_VIEWS - 2, candidates=few[: MIN_TOUR_VIEWS - 1])
 
 
 def test_in_model_draw_is_recovered_within_its_covariance_and_the_outlier_is_listed() -> None:

@@ -75,6 +75,10 @@ MAX_VIEWS = 40
 MIN_VIEWS = 12
 """At least this many (2 locating views and 10 D-optimal ones, as `TRANSFER_VIEWS`)."""
 
+MIN_TOUR_VIEWS = MIN_VIEWS - 2
+"""Fewest D-optimal views a plan takes when fewer candidates than asked are reachable (the two
+locating views make up `MIN_VIEWS`)."""
+
 WORKPIECE_CLEARANCE = 0.02
 """The tool tip must stay at least this far in front of the plate face, m."""
 
@@ -290,7 +294,8 @@ def plan_identification(
     candidates: list[Candidate] | None = None,
     datums_B: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IdentificationPlan:
-    """The D-optimal identification pose set of at most ``count`` (≤ 40) views at a station.
+    """The D-optimal identification pose set of at most ``count`` (≤ 40) views at a station: all
+    the reachable candidates when there are fewer (at least `MIN_TOUR_VIEWS`, else ValueError).
 
     ``datums_B``: measured datum poses to plan around (`candidate_views`)."""
     if not 1 <= count <= MAX_VIEWS:
@@ -300,8 +305,14 @@ def plan_identification(
     robot = model.nominal
     if candidates is None:
         candidates = candidate_views(station, X, camera=camera, layout=layout, robot=robot, datums_B=datums_B)
-    if len(candidates) < count:
-        raise ValueError(f"station {station}: only {len(candidates)} reachable candidate views for {count}")
+    if len(candidates) < MIN_TOUR_VIEWS:
+        raise ValueError(
+            f"station {station}: only {len(candidates)} reachable candidate views; the identification needs "
+            f"{MIN_TOUR_VIEWS}"
+        )
+    # Fewer reachable views than asked (the datums far from nominal, near the workspace's edge):
+    # all of them, rather than no identification (the 100-trial study lost 6 of 300 so).
+    count = min(count, len(candidates))
     views, reduction = candidate_rows(model, candidates)
     rows = _reduced_rows(views, reduction, 2)
     selection = select_d_optimal(rows, count)
