@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from fast_robot import FAST_TELEOP
 from test_session_workflow import JOG_STEP_M, calibration_file, jog_into_view
 
 from app.session import Session, StepError
@@ -20,7 +21,7 @@ def cal_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_estimate_refuses_a_capture_older_than_the_last_motion(cal_path: Path) -> None:
     """After a move (Auto-align used to), Estimate measured the capture from before it."""
     sc = Scenario(name="case-c", station=1, seed=7, deviation=PAPER_CASES["case-c"])
-    with Session(sc, calibration_path=None, spacemouse=False) as s:
+    with Session(sc, calibration_path=None, spacemouse=False, teleop_config=FAST_TELEOP) as s:
         s.load_calibration(cal_path)
         s.set_deadman(True)
         jog_into_view(s)
@@ -42,7 +43,9 @@ def test_calibrate_hand_eye_is_refused_with_a_real_camera(tmp_path: Path, cal_pa
     from app.sources.real_camera import open_camera
 
     clip = write_clip(tmp_path / "marker.mp4")
-    with Session(calibration_path=None, spacemouse=False, camera_source=open_camera(str(clip.path))) as s:
+    with Session(
+        calibration_path=None, spacemouse=False, teleop_config=FAST_TELEOP, camera_source=open_camera(str(clip.path))
+    ) as s:
         with pytest.raises(StepError, match=r"would calibrate its camera, not this one \(640x480 px\)"):
             s.calibrate()
         assert s.status().busy is None and s.status().calibration is None
@@ -55,7 +58,7 @@ def test_calibrate_hand_eye_is_refused_with_a_real_camera(tmp_path: Path, cal_pa
 def test_auto_align_keeps_a_marker_that_was_wholly_in_view(cal_path: Path) -> None:
     """Issue 20 item 3: from +Y 50 mm of the start (20/20 circles, 341 mm away) Auto-align ended with
     the wrist on its other branch, the camera spun about the tool axis and 1 of 20 circles cut."""
-    with Session(calibration_path=cal_path, spacemouse=False) as s:
+    with Session(calibration_path=cal_path, spacemouse=False, teleop_config=FAST_TELEOP) as s:
         s.set_deadman(True)
         s.jog_translate(1, 0.05)
         assert s.wait_until_still()

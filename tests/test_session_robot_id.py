@@ -8,6 +8,7 @@ import io
 from pathlib import Path
 
 import pytest
+from fast_robot import FAST_TELEOP
 
 from app.pipeline.robot_calibration import load_robot_calibration
 from app.session import Session, StepError
@@ -31,7 +32,13 @@ def identified(tmp_path_factory):
     scenario = folder / "uncalibrated.toml"
     scenario.write_text('name = "u"\nstation = 1\nseed = 3\n[errors]\nprofile = "uncalibrated"\n')
     out = folder / "robot_calibration.json"
-    session = Session(scenario=scenario, calibration_path=None, spacemouse=False, robot_calibration_path=out)
+    session = Session(
+        scenario=scenario,
+        calibration_path=None,
+        spacemouse=False,
+        teleop_config=FAST_TELEOP,
+        robot_calibration_path=out,
+    )
     printed = io.StringIO()
     original = session.calibrate_robot
     session.calibrate_robot = lambda **kw: original(**{**kw, "views": VIEWS})  # the headless run's call, fewer views
@@ -79,7 +86,9 @@ def test_identification_beats_the_nominal_robot_in_the_plate_plane(identified) -
 
 def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None:
     out = tmp_path / "robot_calibration.json"
-    with Session(calibration_path=None, spacemouse=False, robot_calibration_path=out) as session:
+    with Session(
+        calibration_path=None, spacemouse=False, teleop_config=FAST_TELEOP, robot_calibration_path=out
+    ) as session:
         with pytest.raises(StepError) as no_x:
             session.calibrate_robot(views=VIEWS, wait=True)
         assert no_x.value.missing == "calibration" and "Calibrate robot here" in str(no_x.value)
@@ -98,7 +107,9 @@ def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None
     assert not out.exists()
     calibration = tmp_path / "calibration.json"
     calibration.write_text("{}")
-    with Session(calibration_path=calibration, spacemouse=False, robot_calibration_path=calibration) as session:
+    with Session(
+        calibration_path=calibration, spacemouse=False, teleop_config=FAST_TELEOP, robot_calibration_path=calibration
+    ) as session:
         with pytest.raises(StepError) as clash:
             session.calibrate_robot(views=VIEWS, wait=True)
         assert clash.value.missing == "output_path"

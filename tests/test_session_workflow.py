@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fast_robot import FAST_TELEOP
 
 from app.session import Session, StepError
 from app.station import Scenario
@@ -57,7 +58,7 @@ def cal_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def s1_session():
     """Station 1 (the datum starts outside the camera's view), case c, no calibration loaded."""
     sc = Scenario(name="case-c", station=1, seed=7, deviation=PAPER_CASES["case-c"])
-    with Session(sc, calibration_path=None, spacemouse=False) as session:
+    with Session(sc, calibration_path=None, spacemouse=False, teleop_config=FAST_TELEOP) as session:
         yield session
 
 
@@ -162,7 +163,7 @@ def test_two_datums_fit_one_m_and_a_station_move_clears_them(cal_path: Path) -> 
     """Primary then secondary datum: one M over 40 circle centres, no worse than the primary alone;
     re-estimating a datum replaces it; another station starts with no datums."""
     sc = Scenario(name="case-a", station=0, seed=7, deviation=PAPER_CASES["case-a"])
-    with Session(sc, calibration_path=cal_path, spacemouse=False) as s:
+    with Session(sc, calibration_path=cal_path, spacemouse=False, teleop_config=FAST_TELEOP) as s:
         s.set_deadman(True)
         with pytest.raises(StepError) as info:
             s.select_datum(2)
@@ -219,7 +220,7 @@ def test_auto_align_is_aligned_only_within_tolerance(cal_path: Path, monkeypatch
     from app.session import ALIGN_TOLERANCE, guidance
 
     sc = Scenario(name="case-c", station=0, seed=7, deviation=PAPER_CASES["case-c"])
-    with Session(sc, calibration_path=cal_path, spacemouse=False) as s:
+    with Session(sc, calibration_path=cal_path, spacemouse=False, teleop_config=FAST_TELEOP) as s:
         s.set_deadman(True)
         s.guide_from_model()  # aimed at the NOMINAL datum: D (5 mm, 0.5°) away from the measured one
         monkeypatch.setattr(guidance, "ALIGN_MAX_MOVES", 0)
@@ -260,7 +261,9 @@ def test_guide_backs_off_when_nothing_is_seen_and_gives_up_after_its_views(
     from app.session import guidance
     from app.station.planning import plan_look_at
 
-    with Session(Scenario(name="g", station=2, seed=11), calibration_path=cal_path, spacemouse=False) as s:
+    with Session(
+        Scenario(name="g", station=2, seed=11), calibration_path=cal_path, spacemouse=False, teleop_config=FAST_TELEOP
+    ) as s:
         s.set_deadman(True)
         monkeypatch.setattr(guidance, "GUIDE_MAX_VIEWS", 1)
         with pytest.raises(StepError) as info:

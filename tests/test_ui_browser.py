@@ -62,13 +62,15 @@ def cal_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def start_app(calibration: Path | None, station: int = 1, token: str | None = None):
     """The app on a free loopback port: `Session` at ``station`` (datum out of view), case c."""
+    from fast_robot import FAST_TELEOP
+
     from app.session import Session
     from app.station import Scenario
     from app.ui.server import AppServer
     from robot.track import PAPER_CASES
 
     sc = Scenario(name="case-c", station=station, seed=7, deviation=PAPER_CASES["case-c"])
-    session = Session(sc, calibration_path=calibration, spacemouse=False)
+    session = Session(sc, calibration_path=calibration, spacemouse=False, teleop_config=FAST_TELEOP)
     return AppServer(session, host="127.0.0.1", port=0, token=token)
 
 

@@ -66,6 +66,8 @@ class Session:
             e.g. `app.study.paper_tables.table_v_study`); None: that button says it is not available.
         robot_calibration_path: where Calibrate robot here saves ``robot_calibration.json``; None:
             beside ``calibration_path`` (or in the working folder without one).
+        teleop_config: the teleop loop's settings (`app.teleop.config.TeleopConfig`: speed caps,
+            deadman, rate); None: the defaults (50 mm/s, 20°/s).
     """
 
     def __init__(
@@ -79,6 +81,7 @@ class Session:
         pose_source: Any = None,
         table_v_study: Any = None,
         robot_calibration_path: Path | str | None = None,
+        teleop_config: Any = None,
     ) -> None:
         from app.station.scenario import Scenario, load_scenario
         from app.station.station import SimStation, StationThread
@@ -114,7 +117,7 @@ class Session:
         self.feed: CameraFeed | None = None
         self._camera_source = camera_source  # closed by `close` even if the feed is never built
 
-        self.teleop = TeleopLoop(self.robot, spacemouse=_open_spacemouse() if spacemouse else None)
+        self.teleop = TeleopLoop(self.robot, teleop_config, spacemouse=_open_spacemouse() if spacemouse else None)
         self.motion = Motion(self.teleop, self.runner, self.log.record, self.signal.emit)
         try:
             self._station = StationThread(  # its thread is stopped by itself if the factory fails
