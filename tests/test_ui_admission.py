@@ -22,8 +22,10 @@ import zstandard
 from app.ui.preview import FACTOR_CHOICES
 
 TOKEN = "tok-a1b2c3d4e5"
-DEADLINE_S = 30.0
-"""Most time any awaited state may take (the app renders while the test runs)."""
+DEADLINE_S = 60.0
+"""Most time any awaited state may take (the app renders while the test runs). 30 s was once
+not enough in a whole-suite run beside the browser tests (a refusal line never seen in time;
+the file alone passes in 8 s)."""
 
 PROMPT_TYPES = {"ThemeConfigurationMessage", "GuiMarkdownMessage", "GuiTextMessage", "GuiButtonMessage"}
 """What a connection that has not passed the gate may receive: the theme and the prompt's three

@@ -42,6 +42,23 @@ uncalibrated profile, worst in-plane hole error at station/seed 0/0, 1/2, 2/4, 0
 0.159, 0.244, 0.135, 0.128 mm without identification."""
 
 
+MAX_ROBOT_ACCURACY_MM = 10.0
+"""Largest stated robot accuracy taken (mm): beyond it the model's small-error linearisation and
+the prior mean nothing (a unit mistake, most likely)."""
+
+
+def checked_robot_accuracy_mm(value: object, where: str) -> float:
+    """``value`` as a stated robot accuracy in mm, (0, `MAX_ROBOT_ACCURACY_MM`]; else ValueError
+    naming ``where`` (the option or field the value came from)."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not (math.isfinite(value) and 0 < value <= MAX_ROBOT_ACCURACY_MM)
+    ):
+        raise ValueError(f"{where} {value!r}: expected the robot's RMS accuracy in mm, 0..{MAX_ROBOT_ACCURACY_MM:g}")
+    return float(value)
+
+
 def identification_prior(robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM) -> np.ndarray:
     """(n,) prior σ of every parameter error, m and rad: ``robot_accuracy_mm`` (the robot's stated
     RMS accuracy before identification) for each length, the same over a 1 m lever for each angle.
@@ -269,8 +286,10 @@ def run_calibrate_robot_dataset(
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
     if target.resolve() == Path(calibration).resolve():
         raise DatasetError(f"--out {out} is the --calibration file: an output never overwrites an input")
-    if not (math.isfinite(robot_accuracy_mm) and 0 < robot_accuracy_mm <= 10):
-        raise DatasetError(f"--robot-accuracy-mm {robot_accuracy_mm}: expected the robot's RMS accuracy, 0..10 mm")
+    try:
+        checked_robot_accuracy_mm(robot_accuracy_mm, "--robot-accuracy-mm")
+    except ValueError as exc:
+        raise DatasetError(str(exc)) from None
     ds = read_dataset(dataset, allow_outside_images=allow_outside_images)
     if target.resolve().is_relative_to(ds.root.resolve()):
         raise DatasetError(f"--out {out} is inside the dataset {dataset}: write the robot calibration elsewhere")

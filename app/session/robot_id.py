@@ -17,7 +17,6 @@ A = 0), so that needs joint-space moves, not built. A real robot's joints per im
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -119,6 +118,7 @@ class RobotIdentificationStep:
         ``views``: images in all, 12..40 (2 locating + the D-optimal tour); ``robot_accuracy_mm``:
         the robot's stated RMS accuracy before identification, the fit's prior (0 < a <= 10).
         """
+        from app.pipeline.robot_identification import checked_robot_accuracy_mm
         from app.station.identify import MAX_VIEWS, MIN_VIEWS
 
         if not self._feed.simulated:
@@ -136,20 +136,13 @@ class RobotIdentificationStep:
                 "give the robot calibration another path.",
             )
         count = whole_number(views, "robot_calibration", "Views", MIN_VIEWS, MAX_VIEWS)
-        accuracy = robot_accuracy_mm
-        if (
-            isinstance(accuracy, bool)
-            or not isinstance(accuracy, int | float)
-            or not (math.isfinite(accuracy) and 0 < accuracy <= 10)
-        ):
-            raise StepError(
-                "robot_calibration",
-                "valid_robot_accuracy",
-                f"Robot accuracy refused: expected the robot's RMS accuracy in mm, 0..10, got {accuracy!r}",
-            )
+        try:
+            accuracy = checked_robot_accuracy_mm(robot_accuracy_mm, "Robot accuracy")
+        except ValueError as exc:
+            raise StepError("robot_calibration", "valid_robot_accuracy", f"Refused: {exc}") from None
         self._motion.require_estop_clear("robot_calibration")
         X = self._hand_eye.require_X("robot_calibration")
-        future = self._runner.run_long("Calibrate robot here", lambda: self._identify(X, count, float(accuracy)))
+        future = self._runner.run_long("Calibrate robot here", lambda: self._identify(X, count, accuracy))
         return (
             future.result()
             if wait

@@ -25,6 +25,7 @@ import numpy as np
 
 from app.pipeline.robot_identification import (
     DEFAULT_ROBOT_ACCURACY_MM,
+    checked_robot_accuracy_mm,
     fit_identification,
     ideal_camera_of,
     identification_document,
@@ -812,8 +813,10 @@ def run_calibrate_robot(
         raise StationError(f"--held-out-station {held_out_station}: must differ from the station identified at")
     if not MIN_VIEWS <= views <= MAX_VIEWS:
         raise StationError(f"--views {views}: expected {MIN_VIEWS}..{MAX_VIEWS} identification images")
-    if not (math.isfinite(robot_accuracy_mm) and 0 < robot_accuracy_mm <= 10):
-        raise StationError(f"--robot-accuracy-mm {robot_accuracy_mm}: expected the robot's RMS accuracy, 0..10 mm")
+    try:
+        checked_robot_accuracy_mm(robot_accuracy_mm, "--robot-accuracy-mm")
+    except ValueError as exc:
+        raise StationError(str(exc)) from None
     run = calibrate_robot_in_station(
         station=station,
         seed=seed,
