@@ -127,3 +127,11 @@ def test_a_new_hand_eye_calibration_or_another_station_drops_it(identified) -> N
     assert session.robot_id.here() is not None
     session.calibrate(wait=True)
     assert session.robot_id.identified is None and session.status().robot_identified_at is None
+
+
+def test_calibrate_robot_flag_is_for_headless(capsys) -> None:
+    from app.cli import main
+
+    assert main(["serve", "--calibrate-robot", "--port", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--calibrate-robot is for --headless" in err[0]
