@@ -63,10 +63,23 @@ def test_headless_run_prints_the_progress_and_compensates_through_the_identified
     assert "Robot identified at S1: Compensate goes through it." in session.steps_md()
 
 
+def test_a_new_hand_eye_calibration_or_another_station_drops_it(identified) -> None:
+    session, _, _, _ = identified
+    if session.robot_id.identified is None:  # run after the comparison below (which drops it): again
+        session.calibrate_robot(views=VIEWS, wait=True)
+    session.move_to_station(2)
+    assert session.robot_id.here() is None and session.status().robot_identified_at == 1
+    assert "not used here" in session.steps_md()
+    session.move_to_station(1)
+    assert session.robot_id.here() is not None
+    session.calibrate(wait=True)
+    assert session.robot_id.identified is None and session.status().robot_identified_at is None
+
+
 def test_identification_beats_the_nominal_robot_in_the_plate_plane(identified) -> None:
     session, _, _, (worst, in_plane) = identified
     # The same session without it: the datums estimated with the nominal robot.
-    session.robot_id.forget()
+    session.robot_id.forget()  # (the test above dropped it already, in file order)
     with pytest.raises(StepError) as refused:
         session.compensate()
     assert refused.value.missing == "estimate"
@@ -114,19 +127,6 @@ def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None
             session.calibrate_robot(views=VIEWS, wait=True)
         assert clash.value.missing == "output_path"
     assert calibration.read_text() == "{}"
-
-
-def test_a_new_hand_eye_calibration_or_another_station_drops_it(identified) -> None:
-    session, _, _, _ = identified
-    if session.robot_id.identified is None:  # the comparison test forgot it: identify again
-        session.calibrate_robot(views=VIEWS, wait=True)
-    session.move_to_station(2)
-    assert session.robot_id.here() is None and session.status().robot_identified_at == 1
-    assert "not used here" in session.steps_md()
-    session.move_to_station(1)
-    assert session.robot_id.here() is not None
-    session.calibrate(wait=True)
-    assert session.robot_id.identified is None and session.status().robot_identified_at is None
 
 
 def test_calibrate_robot_flag_is_for_headless(capsys) -> None:
