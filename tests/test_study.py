@@ -34,7 +34,15 @@ from app.study.trial import (
     score_trial,
 )
 
-METHOD_KEYS = ("ours", "ours_without_identification", "paper", "paper_calibrated_K", "opencv_stock", "opencv_tuned")
+METHOD_KEYS = (
+    "ours",
+    "ours_without_identification",
+    "ours_tool_set",
+    "paper",
+    "paper_calibrated_K",
+    "opencv_stock",
+    "opencv_tuned",
+)
 
 IDENTIFICATION_VIEWS = 12
 """Ours' robot identification images per station in these tests (the study's default is 40)."""
@@ -100,7 +108,7 @@ def test_the_realistic_chain_runs_through_every_method_with_the_truth_sealed(sea
     for method in (*METHOD_KEYS, "ours_single_view"):
         est = m.estimates[("random-s1", method)]
         assert not isinstance(est, Failure), f"{method}: {est}"
-        assert np.asarray(est).shape == ((12, 4, 4) if method == "ours" else (4, 4))
+        assert np.asarray(est).shape == ((12, 4, 4) if method in ("ours", "ours_tool_set") else (4, 4))
     ident = m.views["random-s1"].identification
     assert not isinstance(ident, str) and ident.images == IDENTIFICATION_VIEWS
     assert len(m.calibration.board) >= 20  # the tuned baseline's ChArUco views were taken

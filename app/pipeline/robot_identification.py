@@ -81,13 +81,26 @@ def fit_identification(
     *,
     model: IdentificationModel | None = None,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    tool_length_error_m: float | None = None,
 ) -> IdentificationResult:
     """The joint estimate as ``trimule calibrate --robot`` runs it: the identifiable robot
     parameters (MAP, prior `identification_prior` of ``robot_accuracy_mm``), X, both datum poses,
-    the marker's print scale and the intrinsics refined on the views' ideal pixels of ``camera``, soft-L1 at 0.1 px, the
-    outlier loop. The scale matters most: taken from the self-calibration (the nominal robot's
-    motion) it was 0.12 % off at station 0 seed 0, and the holes 0.33 mm deep off with it; estimated
-    here 0.016 mm (tool length and A zero set right, `app.study.identify_sources`)."""
+    the marker's print scale and the intrinsics refined on the views' ideal pixels of ``camera``,
+    soft-L1 at 0.1 px, the outlier loop. The scale matters most: taken from the self-calibration
+    (the nominal robot's motion) it was 0.12 % off at station 0 seed 0, and the holes 0.33 mm deep
+    off with it; estimated here 0.016 mm (tool length and A zero set right,
+    `app.study.identify_sources`).
+
+    ``tool_length_error_m``: the tool's length against the controller's (true minus nominal `L_t`,
+    m) from a tool presetter, or None. A camera on the spindle cannot see it (X absorbs it), so it
+    is never estimated; given, it is held in the model, X is fitted around it and the compensated
+    path goes through it.
+    """
+    delta0 = np.zeros(len(PARAMETERS))
+    if tool_length_error_m is not None:
+        if not (math.isfinite(tool_length_error_m) and abs(tool_length_error_m) <= 0.01):
+            raise ValueError(f"tool length error {tool_length_error_m!r} m: expected a finite value within ±10 mm")
+        delta0[PARAMETER_NAMES.index("L_t")] = tool_length_error_m
     return identify(
         model or IdentificationModel(),
         list(views),
@@ -99,6 +112,7 @@ def fit_identification(
         prior_sigma=identification_prior(robot_accuracy_mm),
         estimate_intrinsics=True,
         estimate_scale=True,
+        delta0=delta0,
     )
 
 

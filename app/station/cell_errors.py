@@ -80,6 +80,7 @@ DEPTH_REFERENCE_Z = 0.30
 # Streams of the trial seed: one generator per purpose, so adding draws to one never shifts another.
 STREAM_DRAW, STREAM_POSE, STREAM_VIEW, STREAM_EXECUTE, STREAM_NOISE, STREAM_DEPTH = 0, 1, 2, 3, 4, 5
 STREAM_BOARD = 6  # the ChArUco views of the intrinsics calibration (app.station.board_views)
+STREAM_PRESETTER = 7  # the tool presetter's readings (SimStation.tool_presetter)
 # Child streams of STREAM_DRAW (each source its own: a budget's source alone draws the same values).
 _DRAW_ROBOT, _DRAW_BASE, _DRAW_DRIFT, _DRAW_PLACEMENT = 1, 2, 3, 4
 

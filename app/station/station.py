@@ -54,6 +54,7 @@ from app.station.cell_errors import (
     STREAM_EXECUTE,
     STREAM_NOISE,
     STREAM_POSE,
+    STREAM_PRESETTER,
     CellErrors,
 )
 from app.station.errors import StationError
@@ -70,6 +71,10 @@ from robot.mjcf import BASE_BODY, EE_BODY, connect_residual, set_joint_qpos
 from robot.track import STATION_X, Deviation, DeviationBounds, T_W_B_nominal, random_deviation
 from vision.camera import PAPER_CAMERA, CameraModel, SensorModel
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+TOOL_PRESETTER_SIGMA_M = 5e-6
+"""1-σ of a tool presetter's length reading, m: [assumed] optical presetters quote 2-5 µm
+repeatability; the worse end."""
 
 RESIDUAL_LIMIT = 1e-6
 """Loop-closure residual (m) above which a joint state is refused as inconsistent. States from the
@@ -495,6 +500,23 @@ class SimStation:
             execution_state=self._exec_state,
             time_s=self._clock,
         )
+
+    def tool_presetter(self, reading: int = 0) -> float:
+        """A tool presetter's reading of the tool length against the controller's, m (true minus
+        nominal `L_t`, with `TOOL_PRESETTER_SIGMA_M` of noise): the instrument a cell sets the
+        tool length with, which no camera on the spindle can see. 0 plus noise when the robot
+        carries no geometric error. ``reading``: its index (each its own noise draw)."""
+        from app.station.true_robot import PARAMETERS as TRUE_PARAMETERS
+
+        robot = None if self._errors is None else self._errors.robot
+        names = [name for name, _ in TRUE_PARAMETERS]
+        true_m = 0.0 if robot is None else float(robot.delta[names.index("L_t")])
+        seed_rng = (
+            self._errors.rng(STREAM_PRESETTER, reading)
+            if self._errors is not None
+            else np.random.default_rng([STREAM_PRESETTER, reading])
+        )
+        return true_m + float(seed_rng.normal(0.0, TOOL_PRESETTER_SIGMA_M))
 
     def capture_board_views(self, n: int | None = None) -> list[BoardCapture]:
         """``n`` (default `app.station.board_views.BOARD_VIEWS`) views of the ChArUco intrinsics board

@@ -136,6 +136,11 @@ class Controller:
         """One view: image, depth, the controller's T_B_E, the nominal camera."""
         return self.__station.capture()
 
+    def tool_presetter(self, reading: int = 0) -> float:
+        """A tool presetter's reading of the tool length against the controller's, m (an
+        instrument a real cell has; its noise is the instrument's, `SimStation.tool_presetter`)."""
+        return self.__station.tool_presetter(reading)
+
     def capture_board_views(self, n: int | None = None) -> list[BoardCapture]:
         """Views of the ChArUco intrinsics board through the cell's camera (images only)."""
         return self.__station.capture_board_views(n)

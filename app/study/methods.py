@@ -73,12 +73,15 @@ class CaseViews:
     ``identification``: the station's robot-identification views (taken before the datum views,
     planned and measured with ours' calibration: `app.station.identify.capture_identification_views`),
     or why they could not be taken, or None when the trial does not identify. ``robot_accuracy_mm``:
-    the robot's stated accuracy, the identification's prior (`app.station.identify`)."""
+    the robot's stated accuracy, the identification's prior (`app.station.identify`).
+    ``tool_length_error_m``: a tool presetter's reading of the tool length against the
+    controller's (m), when the trial took one (the ``ours_tool_set`` method)."""
 
     station: int
     views: Mapping[int, tuple[Capture, ...]]
     identification: StationIdentificationViews | str | None = None
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM
+    tool_length_error_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -217,6 +220,7 @@ class OursIdentified(Ours):
 
     name = "ours"
     identifies = True
+    sets_tool = False
 
     def compensate(self, calibration: HandEye, case: CaseViews) -> np.ndarray:
         ident = case.identification
@@ -231,10 +235,29 @@ class OursIdentified(Ours):
             ident.datums_B,
             calibration.camera,
             robot_accuracy_mm=case.robot_accuracy_mm,
+            tool_length_error_m=self._tool_length(case),
         )
         M = fit_to_job(station_job(case.station), list(enumerate(result.T_B_T)), calibration.layout.points_3d).M
         commanded, _ = through_identified_robot(M @ theoretical_trajectory(case.station)[1], result.delta)
         return commanded
+
+    def _tool_length(self, case: CaseViews) -> float | None:
+        return None
+
+
+class OursToolSet(OursIdentified):
+    """`OursIdentified` with the tool length set by a tool presetter (`SimStation.tool_presetter`,
+    5 µm 1-σ), as a cell sets it: the one geometric error after the last joint that the camera
+    cannot see (X absorbs it) is held at the presetter's reading. The A axis' zero, the other one,
+    stays unknown."""
+
+    name = "ours_tool_set"
+    sets_tool = True
+
+    def _tool_length(self, case: CaseViews) -> float | None:
+        if case.tool_length_error_m is None:
+            raise MethodFailure("identification", "the trial took no tool presetter reading")
+        return case.tool_length_error_m
 
 
 # --------------------------------------------------------------------------------------------- paper
@@ -573,6 +596,7 @@ METHODS: dict[str, Any] = {
     for m in (
         OursIdentified(),
         Ours(),
+        OursToolSet(),
         PaperMethod(),
         PaperCalibratedK(),
         OpenCVStock(),
@@ -585,6 +609,7 @@ METHODS: dict[str, Any] = {
 METHOD_LABELS = {
     "ours": "ours (robot identified)",
     "ours_without_identification": "ours without identification",
+    "ours_tool_set": "ours, tool length preset",
     "paper": "paper's method (b)",
     "paper_calibrated_K": "paper's method + calib. K",
     "opencv_stock": "stock OpenCV (c)",

@@ -268,6 +268,8 @@ def measure_trial(
             except FAILURES as exc:
                 ours = _failure("calibration", exc)
         identifies = any(getattr(METHODS[n], "identifies", False) for n in spec.methods)
+        # One presetter reading per trial: the tool is set once, before the stations.
+        tool = ctl.tool_presetter() if any(getattr(METHODS[n], "sets_tool", False) for n in spec.methods) else None
         out.timings["calibrate_ours_s"] = time.perf_counter() - t
         X_aim, aim = (ours.X, ours.intrinsics) if isinstance(ours, HandEye) else (T_E_C_DESIGN, None)
         views: dict[str, CaseViews | Failure] = {}
@@ -283,7 +285,10 @@ def measure_trial(
                 ident = _identification_views(ctl, case.station, ours, spec.identification_views, out.timings)
             try:
                 views[case_name] = replace(
-                    capture_case(ctl, X_aim, aim), identification=ident, robot_accuracy_mm=spec.robot_accuracy_mm
+                    capture_case(ctl, X_aim, aim),
+                    identification=ident,
+                    robot_accuracy_mm=spec.robot_accuracy_mm,
+                    tool_length_error_m=tool,
                 )
             except FAILURES as exc:
                 views[case_name] = _failure("aim", exc)
