@@ -306,7 +306,7 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
     # different path: measured 1.6e-8 (trial 1) and 3.5e-6 relative (trial 3, 3e-8 mm) on ours'
     # hole error, 4e-6 on its orientation.
     for a, b in zip(remote.rows, local.rows, strict=True):
-        if a.method != "ours":
+        if a.method not in ("ours", "ours_tool_set"):  # both identify the robot
             assert a.as_dict() == b.as_dict()
             continue
         assert (a.trial, a.case, a.failure) == (b.trial, b.case, b.failure)
