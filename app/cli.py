@@ -162,6 +162,13 @@ def _parser() -> argparse.ArgumentParser:
         "certificate), the fit's prior; default 0.5 (an uncalibrated robot), about 0.05 for a calibrated one",
     )
     c.add_argument(
+        "--tool-length-error-mm",
+        type=float,
+        default=None,
+        help="with --robot --dataset: a tool presetter's reading, the tool's length minus the controller's (mm); "
+        "held in the identified model (no camera on the spindle can see it)",
+    )
+    c.add_argument(
         "--intrinsics-only",
         action="store_true",
         help="with --dataset: K and dist from the board photos (cv2.calibrateCamera), no hand–eye X",
@@ -360,6 +367,10 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         run_bench(quick=args.quick, json_path=args.json_path)
         return 0
+    if args.command == "calibrate" and args.tool_length_error_mm is not None and not (args.robot and args.dataset):
+        raise OSError(
+            "--tool-length-error-mm is for --robot --dataset (a presetter reading held in the identified model)"
+        )
     if args.command == "calibrate" and args.calibration and not (args.robot and args.dataset):
         raise OSError("--calibration is for --robot --dataset (the hand–eye calibration to identify from)")
     if args.command == "calibrate" and args.robot and args.dataset:
@@ -376,6 +387,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             "robot_calibration.json" if args.out == "calibration.json" else args.out,
             station=args.station,
             robot_accuracy_mm=args.robot_accuracy_mm,
+            tool_length_error_mm=args.tool_length_error_mm,
             allow_outside_images=args.allow_outside_images,
         )
         return 0

@@ -152,3 +152,24 @@ def test_bad_views_and_files_are_refused_by_name(tour, tmp_path: Path, capsys) -
     # Without --calibration the dataset route says what it needs.
     assert main(["calibrate", "--robot", "--dataset", str(dataset), "--out", str(out)]) == 2
     assert "--calibration" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_presetter_reading_is_held_in_the_model(tour, tmp_path: Path, capsys) -> None:
+    from robot.identification.model import PARAMETER_NAMES
+
+    _, dataset, calibration, _, _ = tour
+    out = tmp_path / "robot_calibration.json"
+    args = ["calibrate", "--robot", "--dataset", str(dataset), "--calibration", str(calibration), "--out", str(out)]
+    assert main([*args, "--tool-length-error-mm", "0.8"]) == 0
+    capsys.readouterr()
+    doc = json.loads(out.read_text())
+    loaded = load_robot_calibration(out)
+    assert doc["tool_length_error_m"] == pytest.approx(8e-4)
+    assert loaded.delta[PARAMETER_NAMES.index("L_t")] == pytest.approx(8e-4)  # compensate goes through it
+    assert "L_t" not in loaded.unidentifiable and "zero.A" in loaded.unidentifiable
+    for bad in (["--tool-length-error-mm", "20"], ["--tool-length-error-mm", "nan"]):
+        again = tmp_path / "again.json"
+        assert main([*args[:-1], str(again), *bad]) == 2
+        assert "--tool-length-error-mm" in capsys.readouterr().err and not again.exists()
+    assert main(["calibrate", "--tool-length-error-mm", "0.8", "--out", str(tmp_path / "c.json")]) == 2
+    assert "--robot --dataset" in capsys.readouterr().err

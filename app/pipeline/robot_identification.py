@@ -276,13 +276,17 @@ def run_calibrate_robot_dataset(
     *,
     station: int = 0,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    tool_length_error_mm: float | None = None,
     allow_outside_images: bool = False,
 ) -> dict[str, Any]:
     """`trimule calibrate --robot --dataset DIR --calibration FILE`: the robot identified from a
     dataset's views with ``joints`` (the controller's joint values), started from the hand–eye
     calibration FILE (X, and its camera and print scale when it has them, else the dataset's
     camera); writes ``robot_calibration.json`` atomically. ``station``: the track station the views
-    were taken at (the file's datum poses are that station's). Returns the document.
+    were taken at (the file's datum poses are that station's). ``tool_length_error_mm``: a tool
+    presetter's reading of the tool's length against the controller's (true minus nominal, mm),
+    held in the model (`fit_identification`); None leaves it unknown (X absorbs it). Returns the
+    document.
 
     Raises:
         DatasetError: too few measured views with joints, no view of datum 0, a bad view (named),
@@ -304,6 +308,10 @@ def run_calibrate_robot_dataset(
         checked_robot_accuracy_mm(robot_accuracy_mm, "--robot-accuracy-mm")
     except ValueError as exc:
         raise DatasetError(str(exc)) from None
+    if tool_length_error_mm is not None and not (
+        math.isfinite(tool_length_error_mm) and abs(tool_length_error_mm) <= 10
+    ):
+        raise DatasetError(f"--tool-length-error-mm {tool_length_error_mm}: expected a presetter reading within ±10 mm")
     ds = read_dataset(dataset, allow_outside_images=allow_outside_images)
     if target.resolve().is_relative_to(ds.root.resolve()):
         raise DatasetError(f"--out {out} is inside the dataset {dataset}: write the robot calibration elsewhere")
@@ -335,7 +343,16 @@ def run_calibrate_robot_dataset(
     if sorted(starts) not in ([0], [0, 1]):
         raise DatasetError(f"--dataset {dataset}: datums {sorted(starts)}: expected 0, or 0 and 1")
     reduction = dataset_identifiable(views, len(datums))
-    result = fit_identification(views, reduction.identifiable, X0, datums, camera, robot_accuracy_mm=robot_accuracy_mm)
+    tool_m = None if tool_length_error_mm is None else tool_length_error_mm * 1e-3
+    result = fit_identification(
+        views,
+        reduction.identifiable,
+        X0,
+        datums,
+        camera,
+        robot_accuracy_mm=robot_accuracy_mm,
+        tool_length_error_m=tool_m,
+    )
     doc = identification_document(
         station,
         result,
@@ -348,6 +365,10 @@ def run_calibrate_robot_dataset(
         robot_accuracy_mm=robot_accuracy_mm,
     )
     doc["source"] = f"trimule calibrate --robot --dataset {dataset} --calibration {calibration}"
+    doc["tool_length_error_m"] = tool_m  # the presetter's, held in the model (None: not set)
+    if tool_m is not None:  # the file's parameters carry it, so compensate goes through it
+        doc["parameters"]["L_t"] = {"value": tool_m, "sigma": 5e-6, "unit": "m", "source": "tool presetter"}
+        doc["unidentifiable"] = [u for u in doc["unidentifiable"] if u["name"] != "L_t"]
     doc["views_rejected"] = [{"name": n, "reason": r} for n, r in refused] + doc["views_rejected"]
     write_json_atomic(out, doc)
     print(
