@@ -111,6 +111,23 @@ def through_identified_robot(
     return np.array(commanded), joints
 
 
+def identified_station_path(
+    station: int,
+    T_B_T: Sequence[np.ndarray],
+    delta: np.ndarray,
+    points_T: np.ndarray = DEFAULT_LAYOUT.points_3d,
+    model: IdentificationModel | None = None,
+) -> tuple[BestFit, np.ndarray]:
+    """A station's compensation through an identified robot: M, the best fit of the datum poses
+    identified with the robot (``T_B_T[k]`` is datum k, 4x4 in B, m) onto the station's job
+    (`fit_to_job`), then the commanded (K, 4, 4) ``T_B_E`` path of ``M @ nominal`` through the
+    identified model (`through_identified_robot`; the nominal robot when ``delta`` is zero).
+    What the session's Compensate, the study's identified method and its scoring all run."""
+    fit = fit_to_job(station_job(station), list(enumerate(T_B_T)), points_T)
+    commanded, _ = through_identified_robot(fit.M @ theoretical_trajectory(station)[1], delta, model)
+    return fit, commanded
+
+
 def joints_along(path_B: np.ndarray, robot: TriMule | None = None) -> list[JointState]:
     """IK of every pose of a path (tip + axis), wrist kept continuous; raises UnreachableError."""
     robot = robot or TriMule()

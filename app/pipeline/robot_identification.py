@@ -66,8 +66,7 @@ def identification_prior(robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM) -
     Raises:
         ValueError: ``robot_accuracy_mm`` is not a positive finite number (named as the setting).
     """
-    if not (math.isfinite(robot_accuracy_mm) and robot_accuracy_mm > 0):
-        raise ValueError(f"robot accuracy: expected a positive number of mm, got {robot_accuracy_mm!r}")
+    checked_robot_accuracy_mm(robot_accuracy_mm, "robot accuracy")
     sigma = robot_accuracy_mm * 1e-3  # m for a length; as rad, the angle that moves a 1 m lever as far
     return np.full(len(PARAMETERS), sigma)
 

@@ -3,7 +3,7 @@
 The robot program locates both datums (one view each), plans the D-optimal tour around them
 (`app.station.identify.plan_identification`), visits, captures and measures each view, and fits the
 identifiable geometric parameters with X, K, both datum poses and the marker's print scale
-(`app.station.identify.fit_identification`). The result is saved as ``robot_calibration.json`` (the
+(`app.pipeline.robot_identification.fit_identification`). The result is saved as ``robot_calibration.json`` (the
 `trimule calibrate --robot` format) and put in force for this station: Compensate then takes M
 from the identified datum poses and sends the joints through the identified model.
 
@@ -125,8 +125,8 @@ class RobotIdentificationStep:
             raise StepError(
                 "robot_calibration",
                 "simulated_robot",
-                "Calibrate robot here runs in the simulated station; a real robot's joint values per image are "
-                "not read yet (`trimule calibrate --robot --dataset` is not built either).",
+                "Calibrate robot here runs in the simulated station; for a real robot, record a dataset with "
+                "each view's joints and run `trimule calibrate --robot --dataset DIR --calibration FILE`.",
             )
         if self.out_path.resolve() == self._hand_eye.default_file.resolve():
             raise StepError(

@@ -342,15 +342,12 @@ class WorkflowSteps:
 
     def _compensate_through(self, identified: Any) -> tuple[Any, np.ndarray]:
         """(fit, commanded (K, 4, 4) T_B_E path) through the identified robot at this station."""
-        from app.pipeline.compensate import fit_to_job, theoretical_trajectory, through_identified_robot
-        from app.pipeline.job import station_job
+        from app.pipeline.compensate import identified_station_path
         from robot.errors import UnreachableError
-        from vision.marker import DEFAULT_LAYOUT
 
-        k = self._site.station_index
-        fit = fit_to_job(station_job(k), sorted(identified.T_B_T.items()), DEFAULT_LAYOUT.points_3d)
+        T_B_T = [identified.T_B_T[d] for d in sorted(identified.T_B_T)]
         try:
-            path, _ = through_identified_robot(fit.M @ theoretical_trajectory(k)[1], identified.delta)
+            fit, path = identified_station_path(self._site.station_index, T_B_T, identified.delta)
         except UnreachableError as exc:
             raise StepError(
                 "compensate", "reachable_path", f"Compensate: the identified robot cannot reach the path ({exc})."

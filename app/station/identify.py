@@ -614,12 +614,10 @@ def _hole_errors(
     The path: M, the best fit of both identified datum poses onto the job's (`fit_to_job`), moves
     the nominal path; the joint targets come through the identified model
     (`through_identified_robot`; the nominal robot when ``result.delta`` is zero)."""
-    from app.pipeline.compensate import fit_to_job, theoretical_trajectory, through_identified_robot
-    from app.pipeline.job import station_job
+    from app.pipeline.compensate import identified_station_path
     from app.station.scoring import score_path
 
-    M = fit_to_job(station_job(station), list(enumerate(result.T_B_T)), DEFAULT_LAYOUT.points_3d).M
-    commanded, _ = through_identified_robot(M @ theoretical_trajectory(station)[1], result.delta, model)
+    _, commanded = identified_station_path(station, result.T_B_T, result.delta, model=model)
     score = score_path(station, commanded, truth)
     axes = np.max(np.array([h.after_mm for h in score.holes]), axis=0)
     return float(np.max(axes)), score.orientation_after_deg, (float(axes[0]), float(axes[1]), float(axes[2]))

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from app.pipeline.calibrate import calibrate_views
-from app.pipeline.compensate import fit_compensation, fit_to_job, theoretical_trajectory, through_identified_robot
+from app.pipeline.compensate import fit_compensation, fit_to_job, identified_station_path
 from app.pipeline.datum import DatumMeasurement, Intrinsics, T_B_T_nominal, fuse_datum, measure_datum
 from app.pipeline.job import station_job
 from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM, fit_identification
@@ -237,8 +237,7 @@ class OursIdentified(Ours):
             robot_accuracy_mm=case.robot_accuracy_mm,
             tool_length_error_m=self._tool_length(case),
         )
-        M = fit_to_job(station_job(case.station), list(enumerate(result.T_B_T)), calibration.layout.points_3d).M
-        commanded, _ = through_identified_robot(M @ theoretical_trajectory(case.station)[1], result.delta)
+        _, commanded = identified_station_path(case.station, result.T_B_T, result.delta, calibration.layout.points_3d)
         return commanded
 
     def _tool_length(self, case: CaseViews) -> float | None:
