@@ -108,7 +108,7 @@ class SceneView:
         scene.add_light_directional("/lights/key", intensity=2.2, position=(-3.0, -5.0, 7.0))
         scene.add_light_directional("/lights/fill", intensity=1.0, position=(5.0, 4.0, 4.0))
         scene.add_line_segments(
-            "/world/floor", floor_grid_segments(), colors=(160, 160, 170), line_width=1.0
+            "/world/floor", floor_grid_segments(), colors=(160, 160, 170), thickness=1.0, thickness_units="screen"
         )  # lines, not viser's shaded grid plane: software GL pays per covered pixel, and the plane covers most
         self._build_track(scene)
         self._build_workpiece(scene)
