@@ -169,6 +169,12 @@ def _parser() -> argparse.ArgumentParser:
         "held in the identified model (no camera on the spindle can see it)",
     )
     c.add_argument(
+        "--tool-presetter",
+        action="store_true",
+        help="with --robot in the simulated station: read its tool presetter and hold the tool length at "
+        "that reading (a real cell's reading goes in --tool-length-error-mm with --dataset)",
+    )
+    c.add_argument(
         "--intrinsics-only",
         action="store_true",
         help="with --dataset: K and dist from the board photos (cv2.calibrateCamera), no hand–eye X",
@@ -371,6 +377,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         raise OSError(
             "--tool-length-error-mm is for --robot --dataset (a presetter reading held in the identified model)"
         )
+    if args.command == "calibrate" and args.tool_presetter and (not args.robot or args.dataset):
+        raise OSError(
+            "--tool-presetter reads the simulated station's presetter: it is for --robot without --dataset "
+            "(with --dataset, give the reading as --tool-length-error-mm)"
+        )
     if args.command == "calibrate" and args.calibration and not (args.robot and args.dataset):
         raise OSError("--calibration is for --robot --dataset (the hand–eye calibration to identify from)")
     if args.command == "calibrate" and args.robot and args.dataset:
@@ -409,6 +420,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             held_out_station=args.held_out_station,
             views=args.views,
             robot_accuracy_mm=args.robot_accuracy_mm,
+            tool_presetter=args.tool_presetter,
         )
         return 0
     if args.command == "calibrate" and args.dataset:

@@ -140,11 +140,43 @@ def test_compensate_through_the_robot_calibration(robot_calibration, tmp_path: P
     assert "--measurement" in capsys.readouterr().err and not again.exists()
 
 
+def test_a_simulated_presetter_sets_the_tool_length_the_camera_cannot_see(tmp_path: Path) -> None:
+    """`calibrate --robot --tool-presetter`: the station's presetter reading is held in the fit and
+    written as the file's L_t, and the holes' error along the drill falls from the tool-length error
+    (1.19 mm at seed 0, `test_calibrate_robot_writes_the_file_and_beats_the_nominal_robot`) to the
+    rest of the robot's."""
+    from app.station.cell_errors import draw_cell_errors
+    from app.station.identify import MIN_VIEWS, uncalibrated_levels
+    from robot.params import default_params
+
+    out = tmp_path / "robot_calibration.json"
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        assert main(["calibrate", "--robot", "--tool-presetter", "--views", str(MIN_VIEWS), "--out", str(out)]) == 0
+    doc, printed = json.loads(out.read_text()), buffer.getvalue()
+    true_robot = draw_cell_errors(uncalibrated_levels(), 0).robot
+    true_m = true_robot.params.geometry.L_t - default_params().geometry.L_t
+    assert doc["parameters"]["L_t"]["source"] == "tool presetter"
+    assert doc["tool_length_error_m"] == doc["parameters"]["L_t"]["value"]
+    assert abs(doc["tool_length_error_m"] - true_m) < 3e-5  # the presetter's 5 µm noise
+    assert "L_t" not in {u["name"] for u in doc["unidentifiable"]}
+    assert load_robot_calibration(out).delta[PARAMETER_NAMES.index("L_t")] == doc["tool_length_error_m"]
+    assert "tool presetter: the tool is" in printed
+    identified_mm = _holes(printed, "identified")
+    assert identified_mm[3] < 0.08  # along the drill; measured 0.025 mm (12 views), against 1.19 without it
+    assert "held-out views (1), identified" in printed  # a short tour still predicts a view it did not fit
+
+
 def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:
     out = tmp_path.parent / f"{tmp_path.name}-robot_calibration.json"  # beside the dataset, not in it
     assert main(["calibrate", "--robot", "--dataset", str(tmp_path), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--robot --dataset" in err[0]
+    assert not out.exists()
+    # The simulated presetter has nothing to read in a dataset: the reading is the user's to give.
+    assert main(["calibrate", "--robot", "--tool-presetter", "--dataset", str(tmp_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tool-length-error-mm" in err[0]
     assert not out.exists()
 
 

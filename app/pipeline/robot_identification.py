@@ -117,6 +117,9 @@ def fit_identification(
 
 # --------------------------------------------------------------------------- trimule calibrate --robot
 
+TOOL_PRESETTER_SIGMA_M = 5e-6
+"""σ written for a tool presetter's reading of the tool length, m (a presetter's usual few µm)."""
+
 
 def identification_document(
     station: int,
@@ -129,6 +132,7 @@ def identification_document(
     *,
     layout_scale: float = 1.0,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    tool_length_error_m: float | None = None,
 ) -> dict[str, Any]:
     """The ``robot_calibration.json`` content of one identification (what `trimule calibrate
     --robot` and the session's Calibrate robot here both write; the CLI adds its held-out checks
@@ -138,9 +142,12 @@ def identification_document(
     index, reason); outliers of the fit).
 
     ``camera``: the camera the views were measured with (its ``dist`` is the file's); ``layout_scale``:
-    the print scale the views were measured at (the fit's factor multiplies it)."""
+    the print scale the views were measured at (the fit's factor multiplies it);
+    ``tool_length_error_m``: the tool presetter's reading the fit held (`fit_identification`), m,
+    written as the file's ``L_t`` (source "tool presetter", so that compensate goes through it) and
+    as ``tool_length_error_m`` (None: no reading, ``L_t`` stays unidentifiable)."""
     prior_sigma = identification_prior(robot_accuracy_mm)
-    return {
+    doc = {
         "format": ROBOT_CALIBRATION_FORMAT,
         "version": ROBOT_CALIBRATION_VERSION,
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -185,7 +192,17 @@ def identification_document(
         + [
             {"name": o.name, "reason": f"outlier: {o.rms_px:.3f} px > {o.threshold_px:.3f} px"} for o in result.outliers
         ],
+        "tool_length_error_m": tool_length_error_m,
     }
+    if tool_length_error_m is not None:
+        doc["parameters"]["L_t"] = {
+            "value": tool_length_error_m,
+            "sigma": TOOL_PRESETTER_SIGMA_M,
+            "unit": "m",
+            "source": "tool presetter",
+        }
+        doc["unidentifiable"] = [u for u in doc["unidentifiable"] if u["name"] != "L_t"]
+    return doc
 
 
 # --------------------------------------------------------------------------- from a dataset
@@ -362,12 +379,9 @@ def run_calibrate_robot_dataset(
         camera,
         layout_scale=cal["target_scale"],
         robot_accuracy_mm=robot_accuracy_mm,
+        tool_length_error_m=tool_m,
     )
     doc["source"] = f"trimule calibrate --robot --dataset {dataset} --calibration {calibration}"
-    doc["tool_length_error_m"] = tool_m  # the presetter's, held in the model (None: not set)
-    if tool_m is not None:  # the file's parameters carry it, so compensate goes through it
-        doc["parameters"]["L_t"] = {"value": tool_m, "sigma": 5e-6, "unit": "m", "source": "tool presetter"}
-        doc["unidentifiable"] = [u for u in doc["unidentifiable"] if u["name"] != "L_t"]
     doc["views_rejected"] = [{"name": n, "reason": r} for n, r in refused] + doc["views_rejected"]
     write_json_atomic(out, doc)
     print(

@@ -633,10 +633,13 @@ def calibrate_robot_in_station(
     held_out_station: int | None = None,
     errors: CellErrors | None = None,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    tool_presetter: bool = False,
 ) -> RobotCalibrationRun:
     """Self-calibrate the camera (the current routine), then identify the robot at ``station``.
 
     ``robot_accuracy_mm``: the robot's stated accuracy, the fit's prior (`DEFAULT_ROBOT_ACCURACY_MM`).
+    ``tool_presetter``: also read the station's tool presetter (`SimStation.tool_presetter`) and hold
+    the tool length at its reading in the fit (no camera on the spindle sees it).
 
     ``errors``: a drawn cell to use instead of ``draw_cell_errors(levels, seed)`` (diagnostics).
 
@@ -671,12 +674,25 @@ def calibrate_robot_in_station(
         )
         observed = observe_station(sim, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)
         truth = sim.truth()
+        tool_m = sim.tool_presetter() if tool_presetter else None
+    if tool_m is not None:
+        progress(f"tool presetter: the tool is {tool_m * 1e3:+.4f} mm against the controller's length")
     # Every HOLD_OUT_EVERY-th view of the tour is kept out of the fit and predicted from it.
+    # A short tour (a refused view at --views 12) still keeps its last view out, so that the file
+    # always carries a prediction on a view the fit did not see.
     held = [v for i, v in enumerate(observed.views) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
+    held = held or list(observed.views[-1:])
     held_names = {v.name for v in held}
     views = list(locate) + [v for v in observed.views if v.name not in held_names]
     result = fit_identification(
-        views, plan.reduction.identifiable, X0, datums, camera, model=model, robot_accuracy_mm=robot_accuracy_mm
+        views,
+        plan.reduction.identifiable,
+        X0,
+        datums,
+        camera,
+        model=model,
+        robot_accuracy_mm=robot_accuracy_mm,
+        tool_length_error_m=tool_m,
     )
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds
@@ -720,6 +736,7 @@ def calibrate_robot_in_station(
         camera,
         layout_scale=layout_scale,
         robot_accuracy_mm=robot_accuracy_mm,
+        tool_length_error_m=tool_m,
     )
     document.update(
         {
@@ -794,11 +811,13 @@ def run_calibrate_robot(
     held_out_station: int | None = None,
     views: int = MAX_VIEWS,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
+    tool_presetter: bool = False,
 ) -> RobotCalibrationRun:
     """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically.
 
     ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``.
-    ``robot_accuracy_mm``: the robot's stated RMS accuracy before identification, the fit's prior."""
+    ``robot_accuracy_mm``: the robot's stated RMS accuracy before identification, the fit's prior.
+    ``tool_presetter``: set the tool length from the station's presetter (`calibrate_robot_in_station`)."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
@@ -822,6 +841,7 @@ def run_calibrate_robot(
         held_out_station=held_out_station,
         count=views,
         robot_accuracy_mm=robot_accuracy_mm,
+        tool_presetter=tool_presetter,
     )
     doc = run.document
     parts = doc["compute_seconds_parts"]

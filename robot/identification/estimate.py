@@ -455,7 +455,9 @@ def predict_views(
     model: IdentificationModel, result: IdentificationResult, views: Sequence[View]
 ) -> list[tuple[np.ndarray, float]]:
     """For views not used in the fit: predicted ``T_C_T`` (4x4) and the RMS pixel error (px)."""
-    out = []
+    out: list[tuple[np.ndarray, float]] = []
+    if not views:
+        return out
     poses = model.tool_poses(np.array([v.q for v in views]), result.delta, seeds=[v.seed for v in views])
     for view, T_B_E in zip(views, poses, strict=True):
         T_C_T = np.linalg.inv(result.X) @ np.linalg.inv(T_B_E) @ result.T_B_T[view.datum]
