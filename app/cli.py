@@ -114,6 +114,11 @@ def _parser() -> argparse.ArgumentParser:
         help="with --headless: Calibrate robot here first (robot_calibration.json beside --calibration); Compensate "
         "then goes through the identified robot",
     )
+    s.add_argument(
+        "--tool-presetter",
+        action="store_true",
+        help="with --headless --calibrate-robot: hold the tool length at the station's tool presetter reading",
+    )
     s.add_argument("--camera", metavar="SOURCE", help="a real camera: device index, URL, video file or image folder")
     s.add_argument("--camera-model", metavar="FILE", help="its intrinsics: JSON with K, dist, width, height")
     s.add_argument("--camera-fovy", type=float, metavar="DEG", help="or a nominal pinhole of this vertical FOV")
@@ -333,6 +338,8 @@ def _dispatch(args: argparse.Namespace) -> int:
             raise OSError("--save-dataset is for --headless")
         if args.calibrate_robot and not args.headless:
             raise OSError("--calibrate-robot is for --headless (the browser app has its Calibrate robot here button)")
+        if args.tool_presetter and not args.calibrate_robot:
+            raise OSError("--tool-presetter is for --headless --calibrate-robot (the browser app has its checkbox)")
         if args.headless:
             from app.session.headless import run_headless
 
@@ -342,6 +349,7 @@ def _dispatch(args: argparse.Namespace) -> int:
                 json_path=args.json_path,
                 save_dataset=args.save_dataset,
                 calibrate_robot=args.calibrate_robot,
+                tool_presetter=args.tool_presetter,
             )
         from app.study.paper_tables import table_v_study
         from app.ui.server import serve

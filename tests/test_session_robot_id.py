@@ -5,6 +5,7 @@ the refusals name what is missing and write nothing."""
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,7 @@ from fast_robot import FAST_TELEOP
 from app.pipeline.robot_calibration import load_robot_calibration
 from app.session import Session, StepError
 from app.session.headless import run_workflow
+from robot.identification.model import PARAMETER_NAMES
 
 VIEWS = 12
 """Identification images (the product's default is 40): the fewest the step takes, for time."""
@@ -26,8 +28,9 @@ def _worst(session: Session) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def identified(tmp_path_factory):
-    """A headless run with Calibrate robot here on an uncalibrated robot (0.5 mm RMS, station 1):
-    (session, what it printed, the robot calibration file, the preview's figures)."""
+    """A headless run with Calibrate robot here on an uncalibrated robot (0.5 mm RMS, station 1),
+    the tool length from the station's presetter (`serve --headless --calibrate-robot
+    --tool-presetter`): (session, what it printed, the robot calibration file, the preview's figures)."""
     folder = tmp_path_factory.mktemp("robot_id")
     scenario = folder / "uncalibrated.toml"
     scenario.write_text('name = "u"\nstation = 1\nseed = 3\n[errors]\nprofile = "uncalibrated"\n')
@@ -42,7 +45,7 @@ def identified(tmp_path_factory):
     printed = io.StringIO()
     original = session.calibrate_robot
     session.calibrate_robot = lambda **kw: original(**{**kw, "views": VIEWS})  # the headless run's call, fewer views
-    run_workflow(session, out=printed, calibrate_robot=True)
+    run_workflow(session, out=printed, calibrate_robot=True, tool_presetter=True)
     session.calibrate_robot = original
     yield session, printed.getvalue(), out, _worst(session)
     session.close()
@@ -57,7 +60,13 @@ def test_headless_run_prints_the_progress_and_compensates_through_the_identified
     assert any("joints through the identified robot" in ln for ln in lines)
     loaded = load_robot_calibration(out)  # the file the CLI's compensate reads too
     assert loaded.station == 1 and set(loaded.T_B_T) == {0, 1}
-    assert {"L_t", "zero.A"} <= set(loaded.unidentifiable)
+    # The tool length is the presetter's reading (held in the fit); the A axis' zero stays unseen.
+    assert "zero.A" in loaded.unidentifiable and "L_t" not in loaded.unidentifiable
+    doc = json.loads(out.read_text())
+    assert doc["parameters"]["L_t"]["source"] == "tool presetter"
+    assert loaded.delta[PARAMETER_NAMES.index("L_t")] == doc["tool_length_error_m"] != 0.0
+    assert any(ln.startswith("Calibrate robot here: tool presetter: the tool is") for ln in lines)
+    assert any("the tool length from the presetter" in ln for ln in lines if ln.startswith("Robot identified"))
     status = session.status()
     assert status.robot_identified_at == 1 and status.steps["estimate"] and status.steps["preview"]
     assert "Robot identified at S1: Compensate goes through it." in session.steps_md()
@@ -91,10 +100,12 @@ def test_identification_beats_the_nominal_robot_in_the_plate_plane(identified) -
         session.estimate()
     session.compensate()
     worst_nominal, in_plane_nominal = _worst(session)
-    # Measured (12 views, seed 3, S1): in the plane 0.206 mm identified against 0.454 mm nominal;
-    # worst axis 0.273 against 0.454 mm (the rest is depth: the tool length, which no camera sees).
+    # Measured (12 views, seed 3, S1, the tool length from the presetter): in the plane 0.207 mm
+    # identified against 0.454 mm nominal; worst axis 0.207 against 0.454 mm, the depth 0.042 mm
+    # (0.273 mm without the presetter: the tool length, which no camera sees).
     assert in_plane < 0.75 * in_plane_nominal
-    assert worst < worst_nominal
+    assert worst < 0.7 * worst_nominal
+    assert worst == in_plane  # the presetter took the depth out of the worst axis
 
 
 def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None:
@@ -113,6 +124,10 @@ def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None
             with pytest.raises(StepError) as bad:
                 session.calibrate_robot(views=VIEWS, robot_accuracy_mm=accuracy, wait=True)
             assert bad.value.missing == "valid_robot_accuracy"
+        for crafted in ("yes", 1, None):  # a checkbox sends True or False, nothing else
+            with pytest.raises(StepError) as bad:
+                session.calibrate_robot(views=VIEWS, tool_presetter=crafted, wait=True)
+            assert bad.value.missing == "valid_tool_presetter" and "Tool presetter" in str(bad.value)
         session.estop()
         with pytest.raises(StepError) as stopped:
             session.calibrate_robot(views=VIEWS, wait=True)
@@ -135,3 +150,6 @@ def test_calibrate_robot_flag_is_for_headless(capsys) -> None:
     assert main(["serve", "--calibrate-robot", "--port", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--calibrate-robot is for --headless" in err[0]
+    assert main(["serve", "--headless", "--tool-presetter"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tool-presetter is for --headless --calibrate-robot" in err[0]

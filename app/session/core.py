@@ -358,8 +358,12 @@ class Session:
         """The paper's Table V study for the current station and deviation (on the step worker)."""
         return self.workflow.run_table_v(views, wait=wait)
 
-    def calibrate_robot(self, *, views: object = 40, robot_accuracy_mm: object = 0.5, wait: bool = False) -> str:
-        return self.robot_id.calibrate_robot(views=views, robot_accuracy_mm=robot_accuracy_mm, wait=wait)
+    def calibrate_robot(
+        self, *, views: object = 40, robot_accuracy_mm: object = 0.5, tool_presetter: object = False, wait: bool = False
+    ) -> str:
+        return self.robot_id.calibrate_robot(
+            views=views, robot_accuracy_mm=robot_accuracy_mm, tool_presetter=tool_presetter, wait=wait
+        )
 
     def add_views(self, *, wait: bool = False) -> str:
         """More views of the chosen datum, fused with its estimate (`ExtraViews.add_views`)."""

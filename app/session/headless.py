@@ -26,6 +26,7 @@ def run_workflow(
     views: bool = True,
     out=None,
     calibrate_robot: bool = False,
+    tool_presetter: bool = False,
 ) -> dict:
     """Drive one session through the whole workflow, measuring every datum of `HEADLESS_DATUMS`;
     returns `Session.results`.
@@ -41,6 +42,8 @@ def run_workflow(
         calibrate_robot: after the hand-eye calibration, Calibrate robot here (its progress lines
             printed as they come); Compensate then takes the datums identified with the robot,
             so the datum loop is skipped.
+        tool_presetter: with ``calibrate_robot``, hold the tool length at the station's tool
+            presetter reading (`RobotIdentificationStep.calibrate_robot`).
 
     Raises:
         StepError: a step refused (the message names the missing precondition).
@@ -67,7 +70,7 @@ def run_workflow(
                 say(line)
 
         session.on_change(progress)
-        say(session.calibrate_robot(wait=True))
+        say(session.calibrate_robot(tool_presetter=tool_presetter, wait=True))
     session.set_deadman(True)
     try:
         for datum in () if calibrate_robot else HEADLESS_DATUMS:
@@ -93,16 +96,18 @@ def run_headless(
     calibration: str | None = None,
     save_dataset: str | None = None,
     calibrate_robot: bool = False,
+    tool_presetter: bool = False,
 ) -> int:
     """Entry point for ``trimule serve --headless [--scenario FILE]``: 0 on success, 2 on a refused step.
 
     ``save_dataset``: a folder to write the session's own captures to (`Session.captured_observations`,
     as a ``trimule-dataset/1`` folder), for ``calibrate/measure --dataset`` and ``compensate``.
-    ``calibrate_robot``: identify the robot at the station first (`run_workflow`)."""
+    ``calibrate_robot``: identify the robot at the station first (`run_workflow`), with
+    ``tool_presetter`` the tool length at the station's presetter reading."""
     calibration_path = Path(calibration) if calibration else DEFAULT_CALIBRATION
     with Session(scenario=Path(scenario) if scenario else None, calibration_path=calibration_path) as session:
         try:
-            results = run_workflow(session, calibrate_robot=calibrate_robot)
+            results = run_workflow(session, calibrate_robot=calibrate_robot, tool_presetter=tool_presetter)
         except StepError as exc:
             print(f"trimule serve --headless: step refused: {exc}", file=sys.stderr)
             return 2

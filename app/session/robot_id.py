@@ -12,6 +12,10 @@ station, deviation, camera and error draw), posed by joints; the operator's robo
 and the robot time is reported at the speed caps. Driving the operator's robot through the teleop
 loop was tried: its Cartesian moves refuse the tour's wrist turns (C past its joint speed near
 A = 0), so that needs joint-space moves, not built. A real robot's joints per image are not read.
+
+With ``tool_presetter`` (the UI's Tool presetter box) the step also reads the twin's tool presetter
+(`SimStation.tool_presetter`, the cell's instrument) and holds the tool length at that reading:
+the one parameter that moves the holes along the drill and that no camera on the spindle sees.
 """
 
 from __future__ import annotations
@@ -109,14 +113,23 @@ class RobotIdentificationStep:
         """Drop the identification (a new X: the fit started from the old one)."""
         self._identified = None
 
-    def calibrate_robot(self, *, views: object = 40, robot_accuracy_mm: object = 0.5, wait: bool = False) -> str:
+    def calibrate_robot(
+        self,
+        *,
+        views: object = 40,
+        robot_accuracy_mm: object = 0.5,
+        tool_presetter: object = False,
+        wait: bool = False,
+    ) -> str:
         """Identify the robot at the current station (module docstring).
 
         Preconditions, in the order checked: the simulated camera, an output path that is not the
-        calibration file, valid ``views`` and ``robot_accuracy_mm``, e-stop clear, the hand-eye
-        calibration.
+        calibration file, valid ``views``, ``robot_accuracy_mm`` and ``tool_presetter``, e-stop
+        clear, the hand-eye calibration.
         ``views``: images in all, 12..40 (2 locating + the D-optimal tour); ``robot_accuracy_mm``:
-        the robot's stated RMS accuracy before identification, the fit's prior (0 < a <= 10).
+        the robot's stated RMS accuracy before identification, the fit's prior (0 < a <= 10);
+        ``tool_presetter``: also read the station's tool presetter and hold the tool length at its
+        reading (the one parameter no camera on the spindle sees; written as the file's ``L_t``).
         """
         from app.pipeline.robot_identification import checked_robot_accuracy_mm
         from app.station.identify import MAX_VIEWS, MIN_VIEWS
@@ -140,9 +153,15 @@ class RobotIdentificationStep:
             accuracy = checked_robot_accuracy_mm(robot_accuracy_mm, "Robot accuracy")
         except ValueError as exc:
             raise StepError("robot_calibration", "valid_robot_accuracy", f"Refused: {exc}") from None
+        if not isinstance(tool_presetter, bool):  # a crafted client value, not a checkbox's
+            raise StepError(
+                "robot_calibration", "valid_tool_presetter", f"Refused: Tool presetter {tool_presetter!r}: not on/off"
+            )
         self._motion.require_estop_clear("robot_calibration")
         X = self._hand_eye.require_X("robot_calibration")
-        future = self._runner.run_long("Calibrate robot here", lambda: self._identify(X, count, accuracy))
+        future = self._runner.run_long(
+            "Calibrate robot here", lambda: self._identify(X, count, accuracy, tool_presetter)
+        )
         return (
             future.result()
             if wait
@@ -150,7 +169,7 @@ class RobotIdentificationStep:
             "station, then the fit."
         )
 
-    def _identify(self, X: np.ndarray, count: int, accuracy_mm: float) -> str:
+    def _identify(self, X: np.ndarray, count: int, accuracy_mm: float, tool_presetter: bool) -> str:
         from app.pipeline.robot_identification import fit_identification, identification_document
         from app.station.errors import StationError
         from app.station.identify import capture_identification_views
@@ -188,11 +207,21 @@ class RobotIdentificationStep:
                     count=count,
                     progress=lambda line: say(f"Calibrate robot here: {line}"),
                 )
+                # The cell's instrument, read as an operator reads it; not the simulator's truth.
+                tool_m = twin.tool_presetter() if tool_presetter else None
         except (StationError, VisionError, RobotError, ValueError) as exc:
             raise StepError("robot_calibration", "views", f"Calibrate robot here: {exc}") from None
         say(f"Calibrate robot here: {len(ident.views)} views measured; fitting the robot, X, K and the datums ...")
+        if tool_m is not None:
+            say(f"Calibrate robot here: tool presetter: the tool is {tool_m * 1e3:+.4f} mm against the controller's")
         result = fit_identification(
-            ident.views, ident.identifiable, X, ident.datums_B, camera, robot_accuracy_mm=accuracy_mm
+            ident.views,
+            ident.identifiable,
+            X,
+            ident.datums_B,
+            camera,
+            robot_accuracy_mm=accuracy_mm,
+            tool_length_error_m=tool_m,
         )
         doc = identification_document(
             station,
@@ -204,6 +233,7 @@ class RobotIdentificationStep:
             camera,
             layout_scale=intrinsics.target_scale,
             robot_accuracy_mm=accuracy_mm,
+            tool_length_error_m=tool_m,
         )
         doc.update(
             {
@@ -225,8 +255,9 @@ class RobotIdentificationStep:
             f"S{station}: {len(ident.identifiable)} parameters, {result.rms_px:.4f} px, saved {self.out_path}",
         )
         self._changed()
+        tool = "" if tool_m is None else f", the tool length from the presetter ({tool_m * 1e3:+.4f} mm)"
         return (
-            f"Robot identified at S{station}: {len(ident.identifiable)} parameters from {len(ident.views)} views, "
-            f"{result.rms_px:.4f} px RMS, robot {ident.robot_seconds:.0f} s at the speed caps; saved "
+            f"Robot identified at S{station}: {len(ident.identifiable)} parameters from {len(ident.views)} views"
+            f"{tool}, {result.rms_px:.4f} px RMS, robot {ident.robot_seconds:.0f} s at the speed caps; saved "
             f"{self.out_path}. Compensate uses it at this station (the datums identified with the robot)."
         )

@@ -173,7 +173,7 @@ class ClientPanel:
                 "1 Calibrate": {
                     "Calibrate hand-eye": session.calibrate,
                     "Load calibration": session.load_calibration,
-                    "Calibrate robot here": session.calibrate_robot,
+                    "Calibrate robot here": lambda: session.calibrate_robot(tool_presetter=self._presetter.value),
                 },
                 "2 Aim": {"Guide": session.guide, "Auto-align": session.auto_align},
                 "3 Measure": {
@@ -185,6 +185,13 @@ class ClientPanel:
             }
             for stage, actions in stages.items():
                 gui.add_button_group(stage, tuple(actions)).on_click(lambda e, a=actions: self._on_stage(e, a))
+                if stage == "1 Calibrate":  # Calibrate robot here's option, under its button
+                    self._presetter = gui.add_checkbox(
+                        "Tool presetter",
+                        False,
+                        hint="Calibrate robot here holds the tool length at the station's tool presetter reading "
+                        "(no camera on the spindle sees it).",
+                    )
             self._steps_md = gui.add_markdown("")
             self._estimate_md = gui.add_markdown("")
 
