@@ -158,13 +158,32 @@ def test_a_simulated_presetter_sets_the_tool_length_the_camera_cannot_see(tmp_pa
     true_m = true_robot.params.geometry.L_t - default_params().geometry.L_t
     assert doc["parameters"]["L_t"]["source"] == "tool presetter"
     assert doc["tool_length_error_m"] == doc["parameters"]["L_t"]["value"]
-    assert abs(doc["tool_length_error_m"] - true_m) < 3e-5  # the presetter's 5 µm noise
+    assert abs(doc["tool_length_error_m"] - true_m) < 1.5e-5  # 3 σ of the presetter's noise; measured 3.05 µm
     assert "L_t" not in {u["name"] for u in doc["unidentifiable"]}
     assert load_robot_calibration(out).delta[PARAMETER_NAMES.index("L_t")] == doc["tool_length_error_m"]
     assert "tool presetter: the tool is" in printed
     identified_mm = _holes(printed, "identified")
     assert identified_mm[3] < 0.08  # along the drill; measured 0.025 mm (12 views), against 1.19 without it
     assert "held-out views (1), identified" in printed  # a short tour still predicts a view it did not fit
+
+
+def test_a_short_tour_still_holds_a_view_out_and_a_bad_presetter_reading_is_named() -> None:
+    import math
+
+    from app.pipeline.robot_identification import checked_tool_length_error_m
+    from app.station.identify import HOLD_OUT_EVERY, held_out_views
+    from robot.identification.estimate import predict_views
+
+    tour = [f"view{k}" for k in range(23)]
+    assert held_out_views(tour) == ["view9", "view19"]  # every HOLD_OUT_EVERY-th
+    short = tour[: HOLD_OUT_EVERY - 1]  # --views 12 with a refused view
+    assert held_out_views(short) == [short[-1]]
+    assert held_out_views([]) == []
+    assert predict_views(None, None, []) == []  # nothing to predict: no model call
+    assert checked_tool_length_error_m(-1.19e-3, "presetter") == -1.19e-3
+    for bad in (0.02, -0.011, math.nan, math.inf, "1"):
+        with pytest.raises(ValueError, match=r"^presetter .* mm: expected a tool presetter reading within ±10 mm"):
+            checked_tool_length_error_m(bad, "presetter")
 
 
 def test_calibrate_robot_refuses_a_dataset(tmp_path: Path, capsys) -> None:

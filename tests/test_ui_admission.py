@@ -226,6 +226,7 @@ def test_crafted_values_never_break_a_later_client(app: Any, capfd: pytest.Captu
             ("Jog step", "bogus", None),
             ("Deviation", "earthquake", None),
             ("Datum", "tertiary (2)", "Datum refused"),
+            ("Tool presetter", "no", None),  # viser casts it (bool("no")): ticked, and nothing breaks
         ):
             client.set_value(label, value)
             if refusal:

@@ -71,6 +71,30 @@ def identification_prior(robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM) -
     return np.full(len(PARAMETERS), sigma)
 
 
+MAX_TOOL_LENGTH_ERROR_M = 0.01
+"""Largest tool presetter reading taken, |true − nominal L_t|, m: beyond it the tool is not the one
+the controller's table describes (a wrong tool or a wrong table entry), not a length error."""
+
+
+def checked_tool_length_error_m(value_m: float, what: str) -> float:
+    """``value_m`` (m) if it is a finite presetter reading within `MAX_TOOL_LENGTH_ERROR_M`.
+
+    Raises:
+        ValueError: naming ``what`` (the flag or the instrument the value came from) and the value in mm.
+    """
+    if not (isinstance(value_m, (int, float)) and math.isfinite(value_m) and abs(value_m) <= MAX_TOOL_LENGTH_ERROR_M):
+        raise ValueError(
+            f"{what} {value_m * 1e3 if isinstance(value_m, (int, float)) else value_m!r} mm: expected a tool "
+            f"presetter reading within ±{MAX_TOOL_LENGTH_ERROR_M * 1e3:.0f} mm (true minus the controller's length)"
+        )
+    return float(value_m)
+
+
+def tool_presetter_line(tool_length_error_m: float) -> str:
+    """What the simulated routines print when they read the station's presetter."""
+    return f"tool presetter: the tool is {tool_length_error_m * 1e3:+.4f} mm against the controller's length"
+
+
 def fit_identification(
     views: Sequence[View],
     identifiable: Sequence[str],
@@ -97,9 +121,7 @@ def fit_identification(
     """
     delta0 = np.zeros(len(PARAMETERS))
     if tool_length_error_m is not None:
-        if not (math.isfinite(tool_length_error_m) and abs(tool_length_error_m) <= 0.01):
-            raise ValueError(f"tool length error {tool_length_error_m!r} m: expected a finite value within ±10 mm")
-        delta0[PARAMETER_NAMES.index("L_t")] = tool_length_error_m
+        delta0[PARAMETER_NAMES.index("L_t")] = checked_tool_length_error_m(tool_length_error_m, "tool length error")
     return identify(
         model or IdentificationModel(),
         list(views),
@@ -117,8 +139,9 @@ def fit_identification(
 
 # --------------------------------------------------------------------------- trimule calibrate --robot
 
-TOOL_PRESETTER_SIGMA_M = 5e-6
-"""σ written for a tool presetter's reading of the tool length, m (a presetter's usual few µm)."""
+PRESETTER_READING_SIGMA_M = 5e-6
+"""σ written for a tool presetter's reading of the tool length, m (a presetter's usual few µm; the
+simulated instrument's own noise is `app.station.station.TOOL_PRESETTER_SIGMA_M`)."""
 
 
 def identification_document(
@@ -195,9 +218,12 @@ def identification_document(
         "tool_length_error_m": tool_length_error_m,
     }
     if tool_length_error_m is not None:
+        held = float(result.delta[PARAMETER_NAMES.index("L_t")])
+        if held != tool_length_error_m:  # the file must say what the fit held, never another value
+            raise ValueError(f"the fit held L_t = {held!r} m, not the presetter's {tool_length_error_m!r} m")
         doc["parameters"]["L_t"] = {
             "value": tool_length_error_m,
-            "sigma": TOOL_PRESETTER_SIGMA_M,
+            "sigma": PRESETTER_READING_SIGMA_M,
             "unit": "m",
             "source": "tool presetter",
         }
@@ -324,10 +350,11 @@ def run_calibrate_robot_dataset(
         checked_robot_accuracy_mm(robot_accuracy_mm, "--robot-accuracy-mm")
     except ValueError as exc:
         raise DatasetError(str(exc)) from None
-    if tool_length_error_mm is not None and not (
-        math.isfinite(tool_length_error_mm) and abs(tool_length_error_mm) <= 10
-    ):
-        raise DatasetError(f"--tool-length-error-mm {tool_length_error_mm}: expected a presetter reading within ±10 mm")
+    if tool_length_error_mm is not None:
+        try:
+            checked_tool_length_error_m(tool_length_error_mm * 1e-3, "--tool-length-error-mm")
+        except ValueError as exc:
+            raise DatasetError(str(exc)) from None
     ds = read_dataset(dataset, allow_outside_images=allow_outside_images)
     if target.resolve().is_relative_to(ds.root.resolve()):
         raise DatasetError(f"--out {out} is inside the dataset {dataset}: write the robot calibration elsewhere")

@@ -153,7 +153,7 @@ class RobotIdentificationStep:
             accuracy = checked_robot_accuracy_mm(robot_accuracy_mm, "Robot accuracy")
         except ValueError as exc:
             raise StepError("robot_calibration", "valid_robot_accuracy", f"Refused: {exc}") from None
-        if not isinstance(tool_presetter, bool):  # a crafted client value, not a checkbox's
+        if not isinstance(tool_presetter, bool):  # a Python caller's mistake (viser casts a browser's value to bool)
             raise StepError(
                 "robot_calibration", "valid_tool_presetter", f"Refused: Tool presetter {tool_presetter!r}: not on/off"
             )
@@ -170,7 +170,12 @@ class RobotIdentificationStep:
         )
 
     def _identify(self, X: np.ndarray, count: int, accuracy_mm: float, tool_presetter: bool) -> str:
-        from app.pipeline.robot_identification import fit_identification, identification_document
+        from app.pipeline.robot_identification import (
+            checked_tool_length_error_m,
+            fit_identification,
+            identification_document,
+            tool_presetter_line,
+        )
         from app.station.errors import StationError
         from app.station.identify import capture_identification_views
         from app.station.station import SimStation
@@ -211,9 +216,13 @@ class RobotIdentificationStep:
                 tool_m = twin.tool_presetter() if tool_presetter else None
         except (StationError, VisionError, RobotError, ValueError) as exc:
             raise StepError("robot_calibration", "views", f"Calibrate robot here: {exc}") from None
-        say(f"Calibrate robot here: {len(ident.views)} views measured; fitting the robot, X, K and the datums ...")
         if tool_m is not None:
-            say(f"Calibrate robot here: tool presetter: the tool is {tool_m * 1e3:+.4f} mm against the controller's")
+            try:
+                checked_tool_length_error_m(tool_m, "the tool presetter read")
+            except ValueError as exc:
+                raise StepError("robot_calibration", "valid_tool_presetter", f"Calibrate robot here: {exc}") from None
+            say(f"Calibrate robot here: {tool_presetter_line(tool_m)}")
+        say(f"Calibrate robot here: {len(ident.views)} views measured; fitting the robot, X, K and the datums ...")
         result = fit_identification(
             ident.views,
             ident.identifiable,

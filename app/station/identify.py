@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -26,10 +26,12 @@ import numpy as np
 from app.pipeline.robot_identification import (
     DEFAULT_ROBOT_ACCURACY_MM,
     checked_robot_accuracy_mm,
+    checked_tool_length_error_m,
     fit_identification,
     ideal_camera_of,
     identification_document,
     identification_prior,
+    tool_presetter_line,
 )  # the pipeline's estimate and file; this module is the simulated station's side
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
@@ -429,6 +431,15 @@ def observe_station(
 HOLD_OUT_EVERY = 10
 """One view in this many of the tour is held out of the fit and predicted (4 of 38)."""
 
+
+def held_out_views(tour: Sequence[View]) -> list[View]:
+    """The tour's views kept out of the fit and predicted from it: every `HOLD_OUT_EVERY`-th, and
+    the last one of a tour too short for that (--views 12 with a refused view leaves 9), so that a
+    tour of at least one view always has a prediction on a view the fit did not see."""
+    held = [v for i, v in enumerate(tour) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
+    return held or list(tour[-1:])
+
+
 LOCATE_DISTANCE = 0.32
 """Camera-to-datum distance of the locating view, m (square-on: the field of view there is
 ±0.18 m, room for the ~20 mm the nominal datum is off by)."""
@@ -676,12 +687,13 @@ def calibrate_robot_in_station(
         truth = sim.truth()
         tool_m = sim.tool_presetter() if tool_presetter else None
     if tool_m is not None:
-        progress(f"tool presetter: the tool is {tool_m * 1e3:+.4f} mm against the controller's length")
+        try:
+            checked_tool_length_error_m(tool_m, "the station's tool presetter read")
+        except ValueError as exc:
+            raise StationError(str(exc)) from None
+        progress(tool_presetter_line(tool_m))
     # Every HOLD_OUT_EVERY-th view of the tour is kept out of the fit and predicted from it.
-    # A short tour (a refused view at --views 12) still keeps its last view out, so that the file
-    # always carries a prediction on a view the fit did not see.
-    held = [v for i, v in enumerate(observed.views) if i % HOLD_OUT_EVERY == HOLD_OUT_EVERY - 1]
-    held = held or list(observed.views[-1:])
+    held = held_out_views(observed.views)
     held_names = {v.name for v in held}
     views = list(locate) + [v for v in observed.views if v.name not in held_names]
     result = fit_identification(

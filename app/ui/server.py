@@ -53,8 +53,9 @@ if TYPE_CHECKING:
 IMAGE_RATE_HZ = 30.0
 """Cadence of the camera panel (issue 20 asks for >= 20 images/s in the browser, >= 12 moving).
 Above the floor because the page drops what arrives during a software-WebGL 3D frame (it applies
-those images as one): `trimule bench` received 21.6 of 23.7 pushed at 25 Hz, 27.3 of 28.7 at 30 Hz,
-with the server's CPU 0.69 -> 0.72 s/s (2026-12-21, quiet 2-core machine)."""
+those images as one). `bench_ui`, one sitting (2026-12-21, quiet 2-core machine): 21.6 of 23.7
+pushed at 25 Hz, 27.3 of 28.7 at 30 Hz, the server's CPU 0.69 -> 0.72 s/s; the whole `trimule
+bench` run after the change printed 25.2 of 27.3 (README, "The camera panel")."""
 
 SCENE_RATE_HZ = 2.0
 """Most updates per second of the moving 3D parts (robot, carriage, frustum, frames): each update's
