@@ -86,7 +86,11 @@ class RawClient:
                     return message
             seen = len(self.messages)
             if self.closed_code is not None or time.monotonic() > deadline:
-                raise AssertionError(f"never received {what} (closed: {self.closed_code})")
+                texts = [
+                    m.get("props", {}).get("_markdown") or m.get("updates", {}).get("_markdown") for m in self.messages
+                ]
+                last = [t[:120] for t in texts if t][-4:]
+                raise AssertionError(f"never received {what} (closed: {self.closed_code}); last texts: {last}")
             self._receive(0.2)
 
     def wait_closed(self) -> int:

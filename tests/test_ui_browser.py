@@ -529,9 +529,13 @@ def check_preview_is_visible(page, app, camera) -> None:
 
 def test_only_the_control_holder_moves_the_robot(context, app_with_calibration) -> None:
     app = app_with_calibration
-    # The module's app: an earlier test's page has closed; the server has seen it leave.
-    wait_until(lambda: not app.server.get_clients(), "the earlier tests' clients to leave")
-    assert app.control.holder is None and not app.session.deadman_held()
+    # The module's app: an earlier test's page has closed; the server has seen it leave, and then
+    # (viser drops the client before it runs the app's disconnect callback, so a moment later on a
+    # loaded machine) released its control and the enable.
+    wait_until(
+        lambda: not app.server.get_clients() and app.control.holder is None and not app.session.deadman_held(),
+        "the earlier tests' clients to leave and their control to be released",
+    )
     a = open_page(context, app)
     b = open_page(context, app)
     take_control_and_enable(a)
