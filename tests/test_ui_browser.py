@@ -250,7 +250,10 @@ def shot(page, name: str) -> None:
 
 
 def panel_of(app, page_index: int = 0):
-    """The side panel of the ``page_index``-th connected browser (in connection order)."""
+    """The side panel of the ``page_index``-th connected browser (in connection order). Waits for it:
+    the app registers a panel once it has built it, and the page shows the first widgets before
+    that (a loaded machine once got here first)."""
+    wait_until(lambda: len(app.panels()) > page_index, f"the panel of page {page_index} to be registered")
     return sorted(app.panels(), key=lambda p: p._id)[page_index]
 
 

@@ -169,6 +169,8 @@ class AppServer:
         panel = ClientPanel(self, client)
         with self._panels_lock:
             self._panels[client.client_id] = panel
+        # A session change while the panel was being built refreshed only the registered panels.
+        panel.refresh()
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         with self._panels_lock:
