@@ -128,10 +128,11 @@ class Reports:
     def steps_md(self, status: SessionStatus) -> str:
         """The workflow panel's text for ``status`` (the session's `SessionStatus` now)."""
         st = status
-        estimated = ", ".join(str(d) for d in st.estimated_datums) or "none"
+        # Labels, not bare ids: "estimated datums: 0" read as a count of none.
+        estimated = ", ".join(self._site.datum_label(d) for d in st.estimated_datums) or "none yet"
         lines = [
             f"**Station S{st.station}** · deviation: {st.scenario} (hidden) · calibration: {st.calibration or '—'}",
-            f"Working on **{self._site.datum_label(st.datum)}** · estimated datums: {estimated}",
+            f"Working on **{self._site.datum_label(st.datum)}** · estimated: {estimated}",
         ]
         camera_line = _calibrated_camera_text(self._hand_eye.result)
         if camera_line:
