@@ -180,6 +180,12 @@ def _parser() -> argparse.ArgumentParser:
         "that reading (a real cell's reading goes in --tool-length-error-mm with --dataset)",
     )
     c.add_argument(
+        "--test-spots",
+        action="store_true",
+        help="with --robot in the simulated station: after the tour, peck two test spots into the plate's margin "
+        "and set the tool length and the A axis' zero from where they went (the camera cannot see either)",
+    )
+    c.add_argument(
         "--intrinsics-only",
         action="store_true",
         help="with --dataset: K and dist from the board photos (cv2.calibrateCamera), no hand–eye X",
@@ -390,6 +396,8 @@ def _dispatch(args: argparse.Namespace) -> int:
             "--tool-presetter reads the simulated station's presetter: it is for --robot without --dataset "
             "(with --dataset, give the reading as --tool-length-error-mm)"
         )
+    if args.command == "calibrate" and args.test_spots and (not args.robot or args.dataset):
+        raise OSError("--test-spots drills in the simulated station: it is for --robot without --dataset")
     if args.command == "calibrate" and args.calibration and not (args.robot and args.dataset):
         raise OSError("--calibration is for --robot --dataset (the hand–eye calibration to identify from)")
     if args.command == "calibrate" and args.robot and args.dataset:
@@ -429,6 +437,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             views=args.views,
             robot_accuracy_mm=args.robot_accuracy_mm,
             tool_presetter=args.tool_presetter,
+            test_spots=args.test_spots,
         )
         return 0
     if args.command == "calibrate" and args.dataset:

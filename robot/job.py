@@ -17,6 +17,7 @@ Frames:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,33 @@ PRIMARY_DATUM_OFFSET_W = ((-0.05, 0.02), (-0.30, 0.15), (-0.36, -0.10), (0.0, -0
 """Per station, the primary datum's (Δx_W, Δz_W) from the home tool tip: at stations 1 and 2 it
 starts outside the camera's view and the operator must guide the camera to it. Every hole and
 datum stays inside the tool-tip workspace (radius 0.5 m about z_B) with room for the deviation."""
+
+DRILL_POINT_ANGLE = math.radians(118.0)
+"""Included angle of the drill's point (a standard twist drill), rad. A spot drilled with the point
+alone leaves a conical mark whose rim radius is ``depth · tan(angle / 2)``: the camera reads the
+tool tip's depth from the rim (`spot_depth`)."""
+
+TEST_SPOTS_T = ((-0.025, 0.085), (0.025, 0.085))
+"""Test-spot centres in the primary datum frame (x_T, y_T), m: in the plate's margin below the
+datum marker (the marker's plate ends at y_T = 0.0525, the first hole is 70 mm away), in one
+square-on view with the marker. A real cell drills them in a sacrificial coupon beside the datum."""
+
+TEST_SPOT_SETS_T = (TEST_SPOTS_T, ((-0.025, -0.085), (0.025, -0.085)))
+"""Where test spots may go, in order of preference: below the marker, else above it (a datum near
+the workspace's lower edge, station 2's, cannot reach below)."""
+
+
+def spot_rim_radius(depth: float) -> float:
+    """Rim radius (m) of the mark the drill point leaves at tip ``depth`` (m) past the face: 0 in
+    front of it, the drill's radius once the point is wholly in."""
+    return float(min(max(depth, 0.0) * math.tan(DRILL_POINT_ANGLE / 2), HOLE_DIAMETER / 2))
+
+
+def spot_depth(rim_radius: float) -> float:
+    """Tool-tip depth past the face (m) that leaves a rim of ``rim_radius`` (m), the inverse of
+    `spot_rim_radius` below the drill's radius."""
+    return float(rim_radius / math.tan(DRILL_POINT_ANGLE / 2))
+
 
 APPROACH_DISTANCE = 0.030
 """Approach / retract stand-off in front of the plate face along −z_T, m."""

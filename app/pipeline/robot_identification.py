@@ -18,10 +18,18 @@ from typing import Any
 
 import numpy as np
 
+from dataclasses import dataclass, replace
+
 from app.pipeline.robot_calibration import ROBOT_CALIBRATION_FORMAT, ROBOT_CALIBRATION_VERSION
-from robot.identification.estimate import INTRINSIC_NAMES, Camera, IdentificationResult, View, identify
+from robot.identification.estimate import INTRINSIC_NAMES, Camera, IdentificationResult, View, fit_view_pose, identify
 from robot.identification.model import PARAMETER_NAMES, PARAMETERS, IdentificationModel
+from robot.identification.tool_tip import SpotObservation, ToolTipFit, fit_tool_tip
+from robot.job import HOLE_DIAMETER, spot_depth
+from robot.kinematics import JointState
 from vision.camera import CameraModel
+from vision.marker import MarkerLayout
+from vision.pose import PoseLimits, measure_marker
+from vision.spot import measure_spot
 
 
 def ideal_camera_of(camera: CameraModel) -> Camera:
@@ -137,6 +145,124 @@ def fit_identification(
     )
 
 
+# --------------------------------------------------------------------------- test spots
+
+SPOT_LOOK_LIMITS = PoseLimits(
+    max_rms_px=5.0,
+    max_residual_px=15.0,
+    max_std_rotation_rad=math.radians(2.0),
+    max_std_translation_m=5e-3,
+)
+"""Pose acceptance of the test spots' square-on look: the marker's tilt is ambiguous square-on,
+the points of its plane (where the spots are read) are not."""
+
+
+@dataclass(frozen=True)
+class DrilledSpot:
+    """A test spot as the routine left it: ``name``, the ``joints`` of its deepest peck (the
+    controller's report), its commanded centre ``xy_T`` (m, in the primary datum's frame) and the
+    index of the ``look`` (image) that shows it finished."""
+
+    name: str
+    joints: JointState
+    xy_T: tuple[float, float]
+    look: int
+
+
+def spot_observations(
+    looks: Sequence[np.ndarray],
+    drilled: Sequence[DrilledSpot],
+    camera: CameraModel,
+    layout: MarkerLayout,
+    result: IdentificationResult,
+) -> list[SpotObservation]:
+    """Each drilled spot measured in its look (`vision.spot.measure_spot`) through the intrinsics
+    and print scale identified with the robot: the current calibration's camera was 45 µm off at
+    the spots (0.09 px, rendered, station 0 seed 0; 10 µm with the true camera).
+
+    ``camera``, ``layout``: the calibration the views were measured with (``result.camera`` is in
+    its ideal pixels, ``result.target_scale`` a factor on ``layout``'s scale).
+
+    Raises:
+        vision.exceptions.VisionError: a look's marker or a spot is refused (named).
+    """
+    refined = CameraModel(
+        camera.width,
+        camera.height,
+        float(result.camera.K[0, 0]),
+        float(result.camera.K[1, 1]),
+        float(result.camera.K[0, 2]),
+        float(result.camera.K[1, 2]),
+        tuple(float(v) for v in result.camera.dist),
+    )
+
+    def normalise(pixels: np.ndarray) -> np.ndarray:
+        return refined.normalise(camera.undistort_pixels(pixels))
+
+    poses: dict[int, np.ndarray] = {}
+    out = []
+    for spot in drilled:
+        rgb = looks[spot.look]
+        if spot.look not in poses:
+            measured = measure_marker(rgb, camera, layout=layout, limits=SPOT_LOOK_LIMITS)
+            pixels = measured.detection.centres_ideal_px - measured.pose.eccentricity_px
+            view = View(np.zeros(5), 0, layout.points_3d, pixels, f"look{spot.look}")
+            T0 = measured.pose.T_C_T.copy()
+            T0[:3, 3] *= result.target_scale
+            poses[spot.look] = fit_view_pose(view, result.camera, T0, result.target_scale)
+        found = measure_spot(rgb, camera, poses[spot.look], spot.xy_T, max_radius=HOLE_DIAMETER / 2, normalise=normalise)
+        tip = np.array([found.centre_T[0], found.centre_T[1], spot_depth(found.radius)])
+        out.append(SpotObservation(spot.joints.actuated, tip, spot.name, spot.joints))
+    return out
+
+
+def with_test_spots(
+    result: IdentificationResult,
+    looks: Sequence[np.ndarray],
+    drilled: Sequence[DrilledSpot],
+    camera: CameraModel,
+    layout: MarkerLayout,
+    *,
+    model: IdentificationModel | None = None,
+    tool_length_held: bool = False,
+) -> tuple[IdentificationResult, ToolTipFit]:
+    """The identification with its tool tip set from test spots: each spot measured in its look
+    (`spot_observations`), ``L_t`` (unless ``tool_length_held``: a presetter's) and ``zero.A``
+    fitted to them (`robot.identification.tool_tip.fit_tool_tip`), X moved with them so that every
+    camera pose stays as the views put it. The two parameters' σ are the spots'.
+
+    Raises:
+        robot.identification.tool_tip.ToolTipRefused: the spots cannot be trusted (named).
+        vision.exceptions.VisionError: a look or a spot is refused.
+    """
+    model = model or IdentificationModel()
+    spots = spot_observations(looks, drilled, camera, layout, result)
+    fit = fit_tool_tip(model, result.delta, result.X, result.T_B_T[0], spots, held=("L_t",) if tool_length_held else ())
+    sigma = result.sigma.copy()
+    for name, value in fit.sigma.items():
+        sigma[PARAMETER_NAMES.index(name)] = value
+    return replace(result, delta=fit.delta, X=fit.X, sigma=sigma), fit
+
+
+def spots_document(fit: ToolTipFit, spots: Sequence[DrilledSpot]) -> dict[str, Any]:
+    """The ``test_spots`` entry of ``robot_calibration.json``: what the spots set, with σ, and each
+    spot's joints and residual before and after (m)."""
+    return {
+        "correction": fit.correction,
+        "sigma": fit.sigma,
+        "spots": [
+            {
+                "name": spot.name,
+                "xy_T": list(spot.xy_T),
+                "joints": [float(x) for x in spot.joints.actuated],
+                "residual_before_m": fit.residuals_before_m[k].tolist(),
+                "residual_m": fit.residuals_m[k].tolist(),
+            }
+            for k, spot in enumerate(spots)
+        ],
+    }
+
+
 # --------------------------------------------------------------------------- trimule calibrate --robot
 
 PRESETTER_READING_SIGMA_M = 5e-6
@@ -156,6 +282,7 @@ def identification_document(
     layout_scale: float = 1.0,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
     tool_length_error_m: float | None = None,
+    spot_set: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The ``robot_calibration.json`` content of one identification (what `trimule calibrate
     --robot` and the session's Calibrate robot here both write; the CLI adds its held-out checks
@@ -168,7 +295,8 @@ def identification_document(
     the print scale the views were measured at (the fit's factor multiplies it);
     ``tool_length_error_m``: the tool presetter's reading the fit held (`fit_identification`), m,
     written as the file's ``L_t`` (source "tool presetter", so that compensate goes through it) and
-    as ``tool_length_error_m`` (None: no reading, ``L_t`` stays unidentifiable)."""
+    as ``tool_length_error_m`` (None: no reading, ``L_t`` stays unidentifiable); ``spot_set``: the
+    parameters test spots set (`with_test_spots`), written with source "test spots"."""
     prior_sigma = identification_prior(robot_accuracy_mm)
     doc = {
         "format": ROBOT_CALIBRATION_FORMAT,
@@ -228,6 +356,15 @@ def identification_document(
             "source": "tool presetter",
         }
         doc["unidentifiable"] = [u for u in doc["unidentifiable"] if u["name"] != "L_t"]
+    for name in spot_set:
+        i = PARAMETER_NAMES.index(name)
+        doc["parameters"][name] = {
+            "value": float(result.delta[i]),
+            "sigma": float(result.sigma[i]),
+            "unit": "m" if PARAMETERS[i].kind == "length" else "rad",
+            "source": "test spots",
+        }
+    doc["unidentifiable"] = [u for u in doc["unidentifiable"] if u["name"] not in spot_set]
     return doc
 
 

@@ -31,10 +31,13 @@ from app.pipeline.robot_identification import (
     ideal_camera_of,
     identification_document,
     identification_prior,
+    spots_document,
     tool_presetter_line,
+    with_test_spots,
 )  # the pipeline's estimate and file; this module is the simulated station's side
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
+from app.station.spots import MAX_ROUNDS, SpotRun, drill_test_spots
 from app.station.planning import (
     CameraPlan,
     T_B_datum_nominal,
@@ -61,6 +64,7 @@ from robot.identification.reduction import (
     reduce_parameters,
 )
 from robot.identification.selection import Selection, select_d_optimal
+from robot.identification.tool_tip import ToolTipRefused
 from robot.job import drilling_trajectory
 from robot.kinematics import JointState, TriMule
 from vision.camera import PAPER_CAMERA, CameraModel
@@ -534,6 +538,9 @@ class StationIdentificationViews:
     planning_seconds: float
     detection_seconds: float
     unidentifiable: tuple[dict[str, Any], ...] = ()
+    spots: SpotRun | str | None = None
+    """The test spots drilled after the tour (`app.station.spots`), why they could not be, or None
+    when not asked for; ``images`` and ``robot_seconds`` include them."""
 
 
 def capture_identification_views(
@@ -546,9 +553,12 @@ def capture_identification_views(
     count: int = MAX_VIEWS,
     model: IdentificationModel | None = None,
     progress: Callable[[str], None] | None = None,
+    test_spots: bool = False,
 ) -> StationIdentificationViews:
     """Locate both datums (one view each), plan ``count - 2`` D-optimal views around them, visit,
     capture and measure each (`locate_datums`, `plan_identification`, `observe_station`).
+    ``test_spots``: then drill and image the test spots (`drill_test_spots`; the tour gives up
+    `MAX_ROUNDS` of its images to them; the cell must drill: `app.station.spots.SpottingCell`).
 
     Args:
         cell: the parked cell (its carriage at ``station``).
@@ -560,8 +570,9 @@ def capture_identification_views(
     """
     model = model or IdentificationModel()
     datums, locate = locate_datums(cell, station, X0, camera, layout=layout)  # type: ignore[arg-type]
+    reserve = MAX_ROUNDS if test_spots else 0
     plan = plan_identification(
-        station, X0, count=count - len(locate), camera=camera, layout=layout, datums_B=datums, model=model
+        station, X0, count=count - len(locate) - reserve, camera=camera, layout=layout, datums_B=datums, model=model
     )
     if progress:
         progress(
@@ -569,6 +580,13 @@ def capture_identification_views(
             f"{len(plan.reduction.identifiable)} identifiable parameters, robot {plan.robot_seconds:.0f} s"
         )
     observed = observe_station(cell, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)  # type: ignore[arg-type]
+    spots: SpotRun | str | None = None
+    if test_spots:
+        try:
+            spots = drill_test_spots(cell, datums[0], X0, camera, layout, progress=progress)  # type: ignore[arg-type]
+        except StationError as exc:
+            spots = str(exc)
+    spot_images, spot_seconds = (spots.images, spots.robot_seconds) if isinstance(spots, SpotRun) else (0, 0.0)
     locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
     tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
     return StationIdentificationViews(
@@ -576,12 +594,13 @@ def capture_identification_views(
         views=tuple(locate) + tuple(observed.views),
         datums_B=datums,
         identifiable=tuple(plan.reduction.identifiable),
-        images=len(locate) + len(plan.chosen),
+        images=len(locate) + len(plan.chosen) + spot_images,
         refused=observed.refused,
-        robot_seconds=robot_seconds(locate_poses + tour),
+        robot_seconds=robot_seconds(locate_poses + tour) + spot_seconds,
         planning_seconds=plan.planning_seconds,
         detection_seconds=observed.seconds,
         unidentifiable=tuple(plan.reduction.report()["unidentifiable"]),
+        spots=spots,
     )
 
 
@@ -645,8 +664,12 @@ def calibrate_robot_in_station(
     errors: CellErrors | None = None,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
     tool_presetter: bool = False,
+    test_spots: bool = False,
 ) -> RobotCalibrationRun:
     """Self-calibrate the camera (the current routine), then identify the robot at ``station``.
+
+    ``test_spots``: also drill and image the test spots after the tour (`app.station.spots`) and
+    set the tool tip from them (`with_test_spots`; the tour gives up `spots.MAX_ROUNDS` images).
 
     ``robot_accuracy_mm``: the robot's stated accuracy, the fit's prior (`DEFAULT_ROBOT_ACCURACY_MM`).
     ``tool_presetter``: also read the station's tool presetter (`SimStation.tool_presetter`) and hold
@@ -676,14 +699,16 @@ def calibrate_robot_in_station(
         if selfcal.joint is not None and selfcal.joint.target_scale != 1.0:
             layout = scaled_layout(DEFAULT_LAYOUT, selfcal.joint.target_scale)
         datums, locate = locate_datums(sim, station, X0, camera, layout=layout)
+        reserve = MAX_ROUNDS if test_spots else 0
         plan = plan_identification(
-            station, X0, count=count - len(locate), camera=camera, layout=layout, datums_B=datums
+            station, X0, count=count - len(locate) - reserve, camera=camera, layout=layout, datums_B=datums
         )
         progress(
             f"pose set: {len(plan.chosen)} of {len(plan.candidates)} candidates, {len(plan.reduction.identifiable)} "
             f"identifiable parameters, robot {plan.robot_seconds:.0f} s at the speed caps"
         )
         observed = observe_station(sim, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)
+        spot_run = drill_test_spots(sim, datums[0], X0, camera, layout, progress=progress) if test_spots else None
         truth = sim.truth()
         tool_m = sim.tool_presetter() if tool_presetter else None
     if tool_m is not None:
@@ -706,13 +731,28 @@ def calibrate_robot_in_station(
         robot_accuracy_mm=robot_accuracy_mm,
         tool_length_error_m=tool_m,
     )
+    tip_fit = None
+    if spot_run is not None:
+        try:
+            result, tip_fit = with_test_spots(
+                result, spot_run.looks, spot_run.drilled, camera, layout, model=model, tool_length_held=tool_m is not None
+            )
+        except (ToolTipRefused, VisionError) as exc:
+            raise StationError(f"station {station}: the test spots are refused ({exc})") from None
+        progress(
+            "test spots: "
+            + ", ".join(f"{n} {v * 1e3:+.4f} {'mm' if n == 'L_t' else 'mrad'}" for n, v in tip_fit.correction.items())
+            + f" (worst residual {np.abs(tip_fit.residuals_m).max() * 1e3:.4f} mm)"
+        )
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds
+    if spot_run is not None:
+        compute += spot_run.seconds
     without = identify(model, views, (), X0, datums, ideal_camera_of(camera), f_scale_px=0.1)
     # Robot time: the locating moves (from the first to the second datum) and the tour, at the caps.
     locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
     tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
-    robot_time = robot_seconds(locate_poses + tour)
+    robot_time = robot_seconds(locate_poses + tour) + (spot_run.robot_seconds if spot_run is not None else 0.0)
 
     hole: dict[str, float] = {}
     normal: dict[str, float] = {}
@@ -749,11 +789,14 @@ def calibrate_robot_in_station(
         layout_scale=layout_scale,
         robot_accuracy_mm=robot_accuracy_mm,
         tool_length_error_m=tool_m,
+        spot_set=() if tip_fit is None else tuple(tip_fit.correction),
     )
+    if tip_fit is not None and spot_run is not None:
+        document["test_spots"] = spots_document(tip_fit, spot_run.drilled)
     document.update(
         {
             "held_out": held_out,
-            "images": len(locate) + len(plan.chosen),
+            "images": len(locate) + len(plan.chosen) + (spot_run.images if spot_run is not None else 0),
             "robot_seconds": robot_time,
             "compute_seconds": compute,
             "compute_seconds_parts": {
@@ -824,12 +867,14 @@ def run_calibrate_robot(
     views: int = MAX_VIEWS,
     robot_accuracy_mm: float = DEFAULT_ROBOT_ACCURACY_MM,
     tool_presetter: bool = False,
+    test_spots: bool = False,
 ) -> RobotCalibrationRun:
     """`trimule calibrate --robot`: identify in the simulated station, print, write the file atomically.
 
     ``views``: identification images (2 locating + D-optimal ones), ``MIN_VIEWS``..``MAX_VIEWS``.
     ``robot_accuracy_mm``: the robot's stated RMS accuracy before identification, the fit's prior.
-    ``tool_presetter``: set the tool length from the station's presetter (`calibrate_robot_in_station`)."""
+    ``tool_presetter``: set the tool length from the station's presetter; ``test_spots``: set the tool
+    tip from test spots (both `calibrate_robot_in_station`)."""
     target = Path(out)
     if target.is_dir():
         raise OSError(f"--out {out} is a directory; give the robot calibration file's path")
@@ -842,6 +887,11 @@ def run_calibrate_robot(
         raise StationError(f"--held-out-station {held_out_station}: must differ from the station identified at")
     if not MIN_VIEWS <= views <= MAX_VIEWS:
         raise StationError(f"--views {views}: expected {MIN_VIEWS}..{MAX_VIEWS} identification images")
+    if test_spots and views < MIN_VIEWS + MAX_ROUNDS:
+        raise StationError(
+            f"--views {views} with --test-spots: expected at least {MIN_VIEWS + MAX_ROUNDS} (the spots' looks take "
+            f"up to {MAX_ROUNDS} of them)"
+        )
     try:
         checked_robot_accuracy_mm(robot_accuracy_mm, "--robot-accuracy-mm")
     except ValueError as exc:
@@ -854,6 +904,7 @@ def run_calibrate_robot(
         count=views,
         robot_accuracy_mm=robot_accuracy_mm,
         tool_presetter=tool_presetter,
+        test_spots=test_spots,
     )
     doc = run.document
     parts = doc["compute_seconds_parts"]

@@ -60,6 +60,18 @@ from vision.targets.boards import board_extent
 PAPER_THICKNESS = 2e-5
 """Thickness of the printed marker and hole discs, m: thin enough that no side wall shows."""
 
+SPOT_SLOTS = 2
+"""Test-spot marks a plate can show (`SimStation.drill_spot`): geoms kept hidden behind the panel
+until a spot is drilled, then moved and sized to the mark (MuJoCo's model cannot grow at run time)."""
+
+SPOT_HIDDEN_Z = 0.3
+"""z_P of a hidden spot geom, m: behind the panel, out of every view."""
+
+
+def spot_geom_name(station: int, slot: int) -> str:
+    """Name of a plate's test-spot geom (`SPOT_SLOTS` per station)."""
+    return f"spot{station}_{slot}"
+
 CAMERA_NAME = "eye"
 TEXTURE_FILE = "marker.png"
 MARKER_BLACK, MARKER_WHITE = 18, 242
@@ -250,6 +262,11 @@ def _workpiece_geoms(
                 f'<geom name="hole{k}_{i}" type="cylinder" pos="{_v(p)}" size="{hole_r} {PAPER_THICKNESS / 2}" '
                 'material="hole" contype="0" conaffinity="0"/>'
             )
+        for slot in range(SPOT_SLOTS):
+            lines.append(
+                f'<geom name="{spot_geom_name(k, slot)}" type="cylinder" pos="0 0 {SPOT_HIDDEN_Z}" '
+                f'size="1e-4 {PAPER_THICKNESS / 2}" material="hole" contype="0" conaffinity="0"/>'
+            )
         for j in (0, 1):
             Td = T_P_datum(k, j) if marker_print is None else T_P_datum(k, j) @ marker_print.placement_of((k, j))
             mesh = (mesh_names or {}).get((k, j), "marker_mesh")
@@ -301,7 +318,7 @@ def station_mjcf(spec: SceneSpec) -> tuple[str, dict[str, bytes]]:
   <visual>
     <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
     <map znear="{near}" zfar="{far}"/>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="120"/>
     <headlight ambient="0.40 0.40 0.40" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
   </visual>
   <asset>

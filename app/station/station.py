@@ -59,13 +59,21 @@ from app.station.cell_errors import (
 )
 from app.station.errors import StationError
 from app.station.imaging import TrueImaging
-from app.station.scene import CAMERA_NAME, FLIP_YZ, SceneSpec, station_mjcf
+from app.station.scene import (
+    CAMERA_NAME,
+    FLIP_YZ,
+    PAPER_THICKNESS,
+    SPOT_SLOTS,
+    SceneSpec,
+    spot_geom_name,
+    station_mjcf,
+)
 from app.station.true_robot import ExecutionState, RobotExecution
 
 if TYPE_CHECKING:
     from app.station.board_views import BoardCapture
 from robot.camera_mount import T_E_C_MOUNT
-from robot.job import T_W_P, T_P_datum
+from robot.job import HOLE_DIAMETER, T_W_P, T_P_datum, spot_rim_radius
 from robot.kinematics import JointState, TriMule
 from robot.mjcf import BASE_BODY, EE_BODY, connect_residual, set_joint_qpos
 from robot.track import STATION_X, Deviation, DeviationBounds, T_W_B_nominal, random_deviation
@@ -168,6 +176,17 @@ class GroundTruth:
     def T_B_C_true(self) -> np.ndarray:
         """True camera pose expressed in the NOMINAL base frame: ``D @ T_B_E @ X``."""
         return np.linalg.inv(self.T_W_B_nominal) @ self.T_W_C
+
+
+@dataclass(frozen=True)
+class SpotMark:
+    """A test spot as drilled (truth side): where the true tool axis entered the plate, in the
+    primary datum's TRUE marker frame T (``entry_T``, (2,) m on the face z_T = 0), the true tip's
+    depth past the face (m) and the rim radius it left (m)."""
+
+    entry_T: np.ndarray
+    depth: float
+    radius: float
 
 
 def marker_poses_W(errors: CellErrors | None = None) -> dict[tuple[int, int], np.ndarray]:
@@ -279,12 +298,14 @@ class SimStation:
         self._ee_id = self.model.body(EE_BODY).id
         self._markers_W = marker_poses_W(errors)
         self._renderer: mujoco.Renderer | None = None
+        self._fine_renderers: dict[int, mujoco.Renderer] = {}
         self._owner: int | None = None
         self._frame = 0
         self._station = -1
         self._deviation = Deviation()
         self._joints = self.robot.home()
         self._residual = 0.0
+        self._spots: dict[tuple[int, int], SpotMark] = {}
         self.move_to(station)
         self.set_joints(self._joints)
 
@@ -400,22 +421,28 @@ class SimStation:
 
     # ------------------------------------------------------------------ rendering
 
-    def _renderer_here(self) -> mujoco.Renderer:
+    def _renderer_here(self, supersample: int = 1) -> mujoco.Renderer:
         me = threading.get_ident()
         if self._renderer is None:
-            w, h = (
-                (self.ideal_camera.width, self.ideal_camera.height)
-                if self._imaging is None
-                else self._imaging.render_size
-            )
-            self._renderer = mujoco.Renderer(self.model, h, w)
+            self._renderer = mujoco.Renderer(self.model, *self._canvas_size()[::-1])
             self._owner = me
         elif self._owner != me:
             raise StationError(
                 "SimStation renders from one thread only (its GL context is current there): "
                 f"created in thread {self._owner}, called from {me}; use StationThread"
             )
-        return self._renderer
+        if supersample == 1:
+            return self._renderer
+        if supersample not in self._fine_renderers:
+            w, h = self._canvas_size()
+            vis = self.model.vis.global_
+            vis.offwidth, vis.offheight = max(int(vis.offwidth), w * supersample), max(int(vis.offheight), h * supersample)
+            self._fine_renderers[supersample] = mujoco.Renderer(self.model, h * supersample, w * supersample)
+        return self._fine_renderers[supersample]
+
+    def _canvas_size(self) -> tuple[int, int]:
+        # (width, height) of the pinhole render: the larger canvas when the true camera needs one.
+        return (self.ideal_camera.width, self.ideal_camera.height) if self._imaging is None else self._imaging.render_size
 
     def render_ideal(self, *, rgb: bool = True, depth: bool = True) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The raw pinhole render from the eye camera: (H, W, 3) uint8 and (H, W) float32 z-depth (m)."""
@@ -425,9 +452,11 @@ class SimStation:
             z = None if z is None else self._imaging.crop_ideal(z)
         return image, z
 
-    def _render_canvas(self, *, rgb: bool = True, depth: bool = True) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _render_canvas(
+        self, *, rgb: bool = True, depth: bool = True, supersample: int = 1
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         # The ideal pinhole render, on the larger canvas when the true camera needs one.
-        r = self._renderer_here()
+        r = self._renderer_here(supersample)
         r.update_scene(self.data, camera=self._cam_id)
         image = r.render() if rgb else None
         z = None
@@ -437,16 +466,27 @@ class SimStation:
                 z = r.render()
             finally:
                 r.disable_depth_rendering()
+        if supersample > 1:
+            # Each pixel integrates the light over its area, as a sensor's does (box filter).
+            w, h = self._canvas_size()
+            image = None if image is None else cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+            z = None if z is None else cv2.resize(z, (w, h), interpolation=cv2.INTER_AREA)
         return image, z
 
-    def capture(self) -> Capture:
+    def capture(self, *, supersample: int = 1) -> Capture:
         """Render the eye camera and apply the sensor model: what the measurement pipeline gets.
 
         With an error model the image and depth are the TRUE camera's (`TrueImaging.form`, light,
         noise and depth noise seeded by the view number), but ``camera`` stays the nominal one.
+
+        ``supersample``: render at that many times the resolution and average each pixel's block
+        (1, 2 or 4). The renderer does not antialias geometry edges (`app.station.scene`): a drilled
+        spot's rim, a few pixels across, needs the pixel's true coverage (`vision.spot`).
         """
+        if supersample not in (1, 2, 4):
+            raise StationError(f"supersample: expected 1, 2 or 4, got {supersample!r}")
         if self._imaging is not None and self._errors is not None:
-            canvas, z = self._render_canvas()
+            canvas, z = self._render_canvas(supersample=supersample)
             assert canvas is not None and z is not None
             view = self._frame + 1
             rgb, z = self._imaging.form(
@@ -458,7 +498,7 @@ class SimStation:
                 depth_rng=self._errors.rng(STREAM_DEPTH, view),
             )
             return self._deliver(rgb, z)
-        image, z = self.render_ideal()
+        image, z = self._render_canvas(supersample=supersample)
         assert image is not None and z is not None
         rgb = self.sensor.apply(image, self.ideal_camera, rng=self._rng)
         if self.camera.has_distortion:
@@ -518,6 +558,61 @@ class SimStation:
         )
         return true_m + float(seed_rng.normal(0.0, TOOL_PRESETTER_SIGMA_M))
 
+    def drill_spot(self, joints: JointState) -> None:
+        """A spot-drilling cycle at ``joints``: the robot moves there and the drill's point enters
+        the current station's plate under the thrust (`RobotExecution.execute` with ``drilling``).
+        Where the TRUE tool tip passes the plate's face, the plate shows the mark: a dark disc of
+        the cone's rim (`robot.job.spot_rim_radius`) centred where the true tool axis enters.
+        A spot within the drill's radius of an earlier one deepens it (a second peck).
+
+        Raises:
+            StationError: the plate already shows `SPOT_SLOTS` separate spots.
+        """
+        before = self._exec_state
+        self.set_joints(joints)
+        T_exec = self.T_B_E
+        if self._execution is not None and self._errors is not None:
+            # The same move's repeatability draw as `set_joints`, now under the drill's thrust.
+            T_exec = self._execution.execute(
+                joints,
+                self._errors.rng(STREAM_POSE, self._moves),
+                state=before,
+                time_s=self._clock,
+                drilling=True,
+            )
+        self._clock += CAPTURE_TIME_S
+        T_W_T = self._markers_W[(self._station, 0)]
+        T_T_E = np.linalg.inv(T_W_T) @ self._T_W_B_true() @ T_exec
+        tip, axis = T_T_E[:3, 3], T_T_E[:3, 2]
+        depth = float(tip[2])
+        if spot_rim_radius(depth) <= 0.0:
+            return  # the point stopped in front of the face: no mark
+        entry = tip[:2] - axis[:2] * depth / axis[2]
+        mine = {slot: m for (k, slot), m in self._spots.items() if k == self._station}
+        slot = next((j for j, m in mine.items() if np.linalg.norm(m.entry_T - entry) < HOLE_DIAMETER / 2), None)
+        if slot is None:
+            if len(mine) >= SPOT_SLOTS:
+                raise StationError(f"station {self._station}: the plate already shows {SPOT_SLOTS} test spots")
+            slot = len(mine)
+        elif mine[slot].depth >= depth:
+            return  # a shallower peck into a deeper spot leaves it as it was
+        mark = SpotMark(_frozen(entry), depth, spot_rim_radius(depth))
+        self._spots[(self._station, slot)] = mark
+        gid = self.model.geom(spot_geom_name(self._station, slot)).id
+        T_P_T = np.linalg.inv(T_W_P) @ T_W_T
+        self.model.geom_pos[gid] = (T_P_T @ np.array([entry[0], entry[1], PAPER_THICKNESS / 2, 1.0]))[:3]
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_P_T[:3, :3]).ravel())
+        self.model.geom_quat[gid] = quat
+        self.model.geom_size[gid][0] = mark.radius
+        self.model.geom_rbound[gid] = mark.radius
+        self._forward()
+
+    def spot_marks(self) -> dict[tuple[int, int], SpotMark]:
+        """The test spots drilled so far, ``(station, slot)`` → the TRUE mark (truth side: scoring
+        and tests only)."""
+        return dict(self._spots)
+
     def capture_board_views(self, n: int | None = None) -> list[BoardCapture]:
         """``n`` (default `app.station.board_views.BOARD_VIEWS`) views of the ChArUco intrinsics board
         through this station's TRUE camera (light and noise of the error model): what an engineer
@@ -561,6 +656,9 @@ class SimStation:
 
     def close(self) -> None:
         """Free the renderer (call from the rendering thread)."""
+        for fine in self._fine_renderers.values():
+            fine.close()
+        self._fine_renderers.clear()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

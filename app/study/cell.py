@@ -132,9 +132,14 @@ class Controller:
         """Move to a joint state (teleported: the motion's duration plays no part in a measurement)."""
         self.__station.set_joints(joints)
 
-    def capture(self) -> Capture:
-        """One view: image, depth, the controller's T_B_E, the nominal camera."""
-        return self.__station.capture()
+    def capture(self, *, supersample: int = 1) -> Capture:
+        """One view: image, depth, the controller's T_B_E, the nominal camera (``supersample``:
+        `SimStation.capture`'s render fidelity, for the test spots' looks)."""
+        return self.__station.capture(supersample=supersample)
+
+    def drill_spot(self, joints: JointState) -> None:
+        """A spot-drilling cycle at ``joints`` (the cell drills; the result is seen only in images)."""
+        self.__station.drill_spot(joints)
 
     def tool_presetter(self, reading: int = 0) -> float:
         """A tool presetter's reading of the tool length against the controller's, m (an

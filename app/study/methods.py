@@ -45,14 +45,16 @@ from app.pipeline.calibrate import calibrate_views
 from app.pipeline.compensate import fit_compensation, fit_to_job, identified_station_path
 from app.pipeline.datum import DatumMeasurement, Intrinsics, T_B_T_nominal, fuse_datum, measure_datum
 from app.pipeline.job import station_job
-from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM, fit_identification
+from app.pipeline.robot_identification import DEFAULT_ROBOT_ACCURACY_MM, fit_identification, with_test_spots
 from app.station import Capture
 from app.station.board_views import BoardCapture
 from app.station.identify import StationIdentificationViews
+from app.station.spots import SpotRun
+from robot.identification.tool_tip import ToolTipRefused
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
 from vision.detect import to_grey
-from vision.exceptions import RefusedView
+from vision.exceptions import RefusedView, VisionError
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
 from vision.pose import measure_marker, pose_matrix
 
@@ -257,6 +259,41 @@ class OursToolSet(OursIdentified):
         if case.tool_length_error_m is None:
             raise MethodFailure("identification", "the trial took no tool presetter reading")
         return case.tool_length_error_m
+
+
+class OursTestSpot(OursIdentified):
+    """`OursIdentified` with the tool tip set by test spots (`app.station.spots`): after the tour the
+    cell pecks two spots into the plate's margin, and the camera reads where the tool tip went;
+    the tool's length and the A axis' zero, which X absorbs, are fitted to them
+    (`with_test_spots`, X moved with them)."""
+
+    name = "ours_test_spot"
+    drills_spots = True
+
+    def compensate(self, calibration: HandEye, case: CaseViews) -> np.ndarray:
+        ident = case.identification
+        if ident is None:
+            raise MethodFailure("identification", "the trial took no identification views")
+        if isinstance(ident, str):
+            raise MethodFailure("identification", ident)
+        if not isinstance(ident.spots, SpotRun):
+            raise MethodFailure("test spots", ident.spots or "the trial drilled no test spots")
+        result = fit_identification(
+            ident.views,
+            ident.identifiable,
+            calibration.X,
+            ident.datums_B,
+            calibration.camera,
+            robot_accuracy_mm=case.robot_accuracy_mm,
+        )
+        try:
+            result, _ = with_test_spots(
+                result, ident.spots.looks, ident.spots.drilled, calibration.camera, calibration.layout
+            )
+        except (ToolTipRefused, VisionError) as exc:
+            raise MethodFailure("test spots", str(exc)) from None
+        _, commanded = identified_station_path(case.station, result.T_B_T, result.delta, calibration.layout.points_3d)
+        return commanded
 
 
 # --------------------------------------------------------------------------------------------- paper
@@ -596,6 +633,7 @@ METHODS: dict[str, Any] = {
         OursIdentified(),
         Ours(),
         OursToolSet(),
+        OursTestSpot(),
         PaperMethod(),
         PaperCalibratedK(),
         OpenCVStock(),
@@ -609,6 +647,7 @@ METHOD_LABELS = {
     "ours": "ours (robot identified)",
     "ours_without_identification": "ours without identification",
     "ours_tool_set": "ours, tool length preset",
+    "ours_test_spot": "ours, tool tip by test spots",
     "paper": "paper's method (b)",
     "paper_calibrated_K": "paper's method + calib. K",
     "opencv_stock": "stock OpenCV (c)",

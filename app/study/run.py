@@ -238,7 +238,7 @@ def run_study(
     )  # fmt: skip
 
 
-AXES_METHODS = ("ours", "ours_without_identification", "ours_tool_set")
+AXES_METHODS = ("ours", "ours_without_identification", "ours_tool_set", "ours_test_spot")
 """Methods whose hole error the report splits into the plate's plane and the drilling direction."""
 
 

@@ -217,7 +217,12 @@ def estimate_all(
 
 
 def _identification_views(
-    ctl: Controller, station: int, ours: HandEye | Failure | None, count: int, timings: dict[str, float]
+    ctl: Controller,
+    station: int,
+    ours: HandEye | Failure | None,
+    count: int,
+    timings: dict[str, float],
+    test_spots: bool = False,
 ) -> StationIdentificationViews | str:
     """The station's identification views with ours' calibration, or why there are none; adds the
     robot time at the speed caps and the planning and detection compute to ``timings`` (s)."""
@@ -225,7 +230,9 @@ def _identification_views(
         return f"no calibration to plan with ({ours})"
     t = time.perf_counter()
     try:
-        ident = capture_identification_views(ctl, station, ours.X, ours.camera, layout=ours.layout, count=count)
+        ident = capture_identification_views(
+            ctl, station, ours.X, ours.camera, layout=ours.layout, count=count, test_spots=test_spots
+        )
     except (*FAILURES, StationError, ValueError) as exc:
         return f"{type(exc).__name__}: {exc}"
     finally:
@@ -268,6 +275,8 @@ def measure_trial(
             except FAILURES as exc:
                 ours = _failure("calibration", exc)
         identifies = any(getattr(METHODS[n], "identifies", False) for n in spec.methods)
+        # Test spots take images from the tour: every identified method then fits the same tour.
+        drills = any(getattr(METHODS[n], "drills_spots", False) for n in spec.methods)
         # One presetter reading per trial: the tool is set once, before the stations.
         tool = ctl.tool_presetter() if any(getattr(METHODS[n], "sets_tool", False) for n in spec.methods) else None
         out.timings["calibrate_ours_s"] = time.perf_counter() - t
@@ -282,7 +291,9 @@ def measure_trial(
             if identifies:
                 # The robot is identified at the station first, then the datums are measured (the
                 # drilling follows the datum views, as in the session).
-                ident = _identification_views(ctl, case.station, ours, spec.identification_views, out.timings)
+                ident = _identification_views(
+                    ctl, case.station, ours, spec.identification_views, out.timings, test_spots=drills
+                )
             try:
                 views[case_name] = replace(
                     capture_case(ctl, X_aim, aim),
