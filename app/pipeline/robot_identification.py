@@ -13,12 +13,11 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from dataclasses import dataclass, replace
 
 from app.pipeline.robot_calibration import ROBOT_CALIBRATION_FORMAT, ROBOT_CALIBRATION_VERSION
 from robot.identification.estimate import INTRINSIC_NAMES, Camera, IdentificationResult, View, fit_view_pose, identify
@@ -210,7 +209,9 @@ def spot_observations(
             T0 = measured.pose.T_C_T.copy()
             T0[:3, 3] *= result.target_scale
             poses[spot.look] = fit_view_pose(view, result.camera, T0, result.target_scale)
-        found = measure_spot(rgb, camera, poses[spot.look], spot.xy_T, max_radius=HOLE_DIAMETER / 2, normalise=normalise)
+        found = measure_spot(
+            rgb, camera, poses[spot.look], spot.xy_T, max_radius=HOLE_DIAMETER / 2, normalise=normalise
+        )
         tip = np.array([found.centre_T[0], found.centre_T[1], spot_depth(found.radius)])
         out.append(SpotObservation(spot.joints.actuated, tip, spot.name, spot.joints))
     return out

@@ -37,7 +37,6 @@ from app.pipeline.robot_identification import (
 )  # the pipeline's estimate and file; this module is the simulated station's side
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
-from app.station.spots import MAX_ROUNDS, SpotRun, drill_test_spots
 from app.station.planning import (
     CameraPlan,
     T_B_datum_nominal,
@@ -46,6 +45,7 @@ from app.station.planning import (
     plan_look_at,
     view_direction,
 )
+from app.station.spots import MAX_ROUNDS, SpotRun, drill_test_spots
 from app.system.files import write_json_atomic
 from app.teleop.config import TeleopConfig
 from robot.errors import UnreachableError
@@ -735,7 +735,13 @@ def calibrate_robot_in_station(
     if spot_run is not None:
         try:
             result, tip_fit = with_test_spots(
-                result, spot_run.looks, spot_run.drilled, camera, layout, model=model, tool_length_held=tool_m is not None
+                result,
+                spot_run.looks,
+                spot_run.drilled,
+                camera,
+                layout,
+                model=model,
+                tool_length_held=tool_m is not None,
             )
         except (ToolTipRefused, VisionError) as exc:
             raise StationError(f"station {station}: the test spots are refused ({exc})") from None

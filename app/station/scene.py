@@ -72,6 +72,7 @@ def spot_geom_name(station: int, slot: int) -> str:
     """Name of a plate's test-spot geom (`SPOT_SLOTS` per station)."""
     return f"spot{station}_{slot}"
 
+
 CAMERA_NAME = "eye"
 TEXTURE_FILE = "marker.png"
 MARKER_BLACK, MARKER_WHITE = 18, 242

@@ -24,10 +24,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from app.pipeline.robot_identification import SPOT_LOOK_LIMITS, DrilledSpot
 from app.station.errors import StationError
 from app.station.planning import CameraPlan, marker_in_view, plan_look_at
 from robot.errors import UnreachableError
-from app.pipeline.robot_identification import SPOT_LOOK_LIMITS, DrilledSpot
 from robot.identification.tool_tip import SpotObservation
 from robot.job import APPROACH_DISTANCE, HOLE_DIAMETER, TEST_SPOT_SETS_T, spot_depth
 from robot.kinematics import JointState, TriMule
@@ -148,7 +148,9 @@ def choose_spots(robot: TriMule, T_B_T: np.ndarray) -> Spots:
 def _spots_in_view(T_C_T: np.ndarray, camera: CameraModel, spots: Spots) -> bool:
     """Whether every test spot, drill-wide, is inside the image with `VIEW_MARGIN_PX` to spare."""
     for x, y in spots:
-        ring = [(x + HOLE_DIAMETER * np.cos(a), y + HOLE_DIAMETER * np.sin(a), 0.0) for a in np.linspace(0, 2 * np.pi, 8)]
+        ring = [
+            (x + HOLE_DIAMETER * np.cos(a), y + HOLE_DIAMETER * np.sin(a), 0.0) for a in np.linspace(0, 2 * np.pi, 8)
+        ]
         p_C = np.array(ring) @ T_C_T[:3, :3].T + T_C_T[:3, 3]
         if np.any(p_C[:, 2] <= 0):
             return False
@@ -186,7 +188,9 @@ def plan_spot_look(
                 T_C_T = np.linalg.inv(plan.T_B_C) @ T_B_T
                 if (T_T_B @ plan.T_B_E[:, 3])[2] > -WORKPIECE_CLEARANCE:
                     continue
-                if marker_in_view(T_C_T, camera, layout, margin_px=marker_margin) and _spots_in_view(T_C_T, camera, spots):
+                if marker_in_view(T_C_T, camera, layout, margin_px=marker_margin) and _spots_in_view(
+                    T_C_T, camera, spots
+                ):
                     return plan
     raise StationError(f"no reachable look shows the marker and the test spots (last: {last})")
 
@@ -262,7 +266,9 @@ def drill_test_spots(
             except SpotNotFound as exc:
                 depths[k] += PECK_STEP
                 if progress:
-                    progress(f"test spot {k}, look {round_}: no mark yet ({exc}); next peck {PECK_STEP * 1e3:.1f} mm deeper")
+                    progress(
+                        f"test spot {k}, look {round_}: no mark yet ({exc}); next peck {PECK_STEP * 1e3:.1f} mm deeper"
+                    )
                 continue
             depth = spot_depth(found.radius)
             if found.radius >= 0.97 * HOLE_DIAMETER / 2:
@@ -273,7 +279,10 @@ def drill_test_spots(
             if depth < MIN_SPOT_DEPTH:
                 depths[k] += TARGET_DEPTH - depth
                 if progress:
-                    progress(f"test spot {k}, look {round_}: {depth * 1e3:.3f} mm deep, pecking to {TARGET_DEPTH * 1e3:.1f} mm")
+                    progress(
+                        f"test spot {k}, look {round_}: {depth * 1e3:.3f} mm deep, "
+                        f"pecking to {TARGET_DEPTH * 1e3:.1f} mm"
+                    )
                 continue
             joints = last[k]
             drilled[k] = DrilledSpot(f"spot{k}", joints, xy, len(looks) - 1)

@@ -436,13 +436,18 @@ class SimStation:
         if supersample not in self._fine_renderers:
             w, h = self._canvas_size()
             vis = self.model.vis.global_
-            vis.offwidth, vis.offheight = max(int(vis.offwidth), w * supersample), max(int(vis.offheight), h * supersample)
+            vis.offwidth, vis.offheight = (
+                max(int(vis.offwidth), w * supersample),
+                max(int(vis.offheight), h * supersample),
+            )
             self._fine_renderers[supersample] = mujoco.Renderer(self.model, h * supersample, w * supersample)
         return self._fine_renderers[supersample]
 
     def _canvas_size(self) -> tuple[int, int]:
         # (width, height) of the pinhole render: the larger canvas when the true camera needs one.
-        return (self.ideal_camera.width, self.ideal_camera.height) if self._imaging is None else self._imaging.render_size
+        return (
+            (self.ideal_camera.width, self.ideal_camera.height) if self._imaging is None else self._imaging.render_size
+        )
 
     def render_ideal(self, *, rgb: bool = True, depth: bool = True) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The raw pinhole render from the eye camera: (H, W, 3) uint8 and (H, W) float32 z-depth (m)."""

@@ -160,7 +160,8 @@ def fit_tool_tip(
     for spot, value in zip(spots, worst, strict=True):
         if value > SPOT_RESIDUAL_LIMIT_M:
             raise ToolTipRefused(
-                f"{spot.name}: {value * 1e3:.3f} mm off the fitted tool tip (limit {SPOT_RESIDUAL_LIMIT_M * 1e3:.3f} mm): "
+                f"{spot.name}: {value * 1e3:.3f} mm off the fitted tool tip "
+                f"(limit {SPOT_RESIDUAL_LIMIT_M * 1e3:.3f} mm): "
                 "the tool's length and the A zero do not explain it"
             )
     dof = after.size - len(free)
