@@ -38,14 +38,19 @@ METHOD_KEYS = (
     "ours",
     "ours_without_identification",
     "ours_tool_set",
+    "ours_test_spot",
     "paper",
     "paper_calibrated_K",
     "opencv_stock",
     "opencv_tuned",
 )
 
-IDENTIFICATION_VIEWS = 12
-"""Ours' robot identification images per station in these tests (the study's default is 40)."""
+IDENTIFYING = ("ours", "ours_tool_set", "ours_test_spot")
+"""The methods that identify the robot (their estimate is a commanded path, not an M)."""
+
+IDENTIFICATION_VIEWS = 16
+"""Ours' robot identification images per station in these tests (the study's default is 40): the
+fewest that leave the test spots their looks (`app.station.spots.MAX_ROUNDS`)."""
 
 
 class TruthAccessed(AssertionError):
@@ -108,9 +113,10 @@ def test_the_realistic_chain_runs_through_every_method_with_the_truth_sealed(sea
     for method in (*METHOD_KEYS, "ours_single_view"):
         est = m.estimates[("random-s1", method)]
         assert not isinstance(est, Failure), f"{method}: {est}"
-        assert np.asarray(est).shape == ((12, 4, 4) if method in ("ours", "ours_tool_set") else (4, 4))
+        assert np.asarray(est).shape == ((12, 4, 4) if method in IDENTIFYING else (4, 4))
     ident = m.views["random-s1"].identification
-    assert not isinstance(ident, str) and ident.images == IDENTIFICATION_VIEWS
+    assert not isinstance(ident, str) and ident.images <= IDENTIFICATION_VIEWS
+    assert not isinstance(ident.spots, str) and ident.spots is not None and len(ident.spots.drilled) == 2
     assert len(m.calibration.board) >= 20  # the tuned baseline's ChArUco views were taken
     # ... and the seal is real: scoring, the only reader of the truth, trips it
     with pytest.raises(TruthAccessed):
@@ -304,11 +310,12 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
     # least_squares and SVD run in threaded BLAS, whose summation order follows the worker's thread
     # count (threads_per_worker=1 here), and the optimiser stops at its tolerance on a slightly
     # different path: measured 1.6e-8 (trial 1) and 3.5e-6 relative (trial 3, 3e-8 mm) on ours'
-    # hole error, 4e-6 on its orientation.
+    # hole error, 4e-6 on its orientation; 1.9e-5 relative on ours_test_spot's 0.004 mm (8e-8 mm),
+    # hence the absolute floor of 1e-6 mm / 1e-6 deg.
     for a, b in zip(remote.rows, local.rows, strict=True):
-        if a.method not in ("ours", "ours_tool_set"):  # both identify the robot
+        if a.method not in IDENTIFYING:
             assert a.as_dict() == b.as_dict()
             continue
         assert (a.trial, a.case, a.failure) == (b.trial, b.case, b.failure)
-        assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-5)
-        assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-5)
+        assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-5, abs_tol=1e-6)
+        assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-5, abs_tol=1e-6)

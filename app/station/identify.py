@@ -38,16 +38,18 @@ from app.pipeline.robot_identification import (
 from app.station.cell_errors import CellErrors, ErrorLevels, draw_cell_errors, load_profile
 from app.station.errors import StationError
 from app.station.planning import (
+    VIEW_MARGIN_PX,
+    WORKPIECE_CLEARANCE,
     CameraPlan,
     T_B_datum_nominal,
     marker_in_view,
     plan_camera_pose,
     plan_look_at,
+    robot_seconds,
     view_direction,
 )
 from app.station.spots import MAX_ROUNDS, SpotRun, drill_test_spots
 from app.system.files import write_json_atomic
-from app.teleop.config import TeleopConfig
 from robot.errors import UnreachableError
 from robot.identification.estimate import (
     IdentificationResult,
@@ -86,8 +88,6 @@ MIN_TOUR_VIEWS = MIN_VIEWS - 2
 """Fewest D-optimal views a plan takes when fewer candidates than asked are reachable (the two
 locating views make up `MIN_VIEWS`)."""
 
-WORKPIECE_CLEARANCE = 0.02
-"""The tool tip must stay at least this far in front of the plate face, m."""
 
 DISTANCES = (0.24, 0.30, 0.36, 0.42)
 """Camera-to-datum distances of the candidate grid, m (the clipping range is 0.2..0.6 m)."""
@@ -96,9 +96,6 @@ TILTS_DEG = (0.0, 10.0, 20.0, 30.0)
 """Viewing tilts of the candidate grid, deg from the plate normal (35° at 0.37–0.44 m was refused
 by the detector as too oblique in the rendered station)."""
 
-VIEW_MARGIN_PX = 40.0
-"""The whole marker must be this far inside the image: the plan uses the calibrated X, the true
-one differs by up to ~2° before calibration (rendered: 20 px left markers cut by the frame)."""
 
 AZIMUTH_STEP_DEG = 45.0
 """Azimuth step of the candidate grid for tilted views, deg."""
@@ -276,18 +273,6 @@ def visiting_order(candidates: list[Candidate], chosen: list[int]) -> list[int]:
         order.append(nxt)
         left.remove(nxt)
     return order
-
-
-def robot_seconds(poses: list[np.ndarray], config: TeleopConfig | None = None) -> float:
-    """Time to move through the tool poses ``T_B_E`` in order at the speed caps: each move takes
-    the longer of tool-tip distance / tip cap and tool-axis turn / angular cap (s)."""
-    config = config or TeleopConfig()
-    total = 0.0
-    for a, b in zip(poses[:-1], poses[1:], strict=True):
-        distance = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
-        turn = math.acos(max(-1.0, min(1.0, float(a[:3, 2] @ b[:3, 2]))))
-        total += max(distance / config.max_tcp_speed, turn / config.max_angular_speed)
-    return total
 
 
 def plan_identification(
@@ -570,7 +555,12 @@ def capture_identification_views(
     """
     model = model or IdentificationModel()
     datums, locate = locate_datums(cell, station, X0, camera, layout=layout)  # type: ignore[arg-type]
-    reserve = MAX_ROUNDS if test_spots else 0
+    spots: SpotRun | str | None = None
+    reserve = 0
+    if test_spots and count - len(locate) - MAX_ROUNDS < MIN_TOUR_VIEWS:
+        spots = f"{count} identification images leave none for the test spots: they need {MIN_VIEWS + MAX_ROUNDS}"
+    elif test_spots:
+        reserve = MAX_ROUNDS
     plan = plan_identification(
         station, X0, count=count - len(locate) - reserve, camera=camera, layout=layout, datums_B=datums, model=model
     )
@@ -580,8 +570,7 @@ def capture_identification_views(
             f"{len(plan.reduction.identifiable)} identifiable parameters, robot {plan.robot_seconds:.0f} s"
         )
     observed = observe_station(cell, plan, X0, camera, layout=layout, datums_B=datums, progress=progress)  # type: ignore[arg-type]
-    spots: SpotRun | str | None = None
-    if test_spots:
+    if reserve:
         try:
             spots = drill_test_spots(cell, datums[0], X0, camera, layout, progress=progress)  # type: ignore[arg-type]
         except StationError as exc:

@@ -26,12 +26,20 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from app.station.errors import StationError
+from app.teleop.config import TeleopConfig
 from robot.errors import UnreachableError
 from robot.job import T_W_P, T_P_datum
 from robot.kinematics import JointState, TriMule
 from robot.track import T_W_B_nominal
 from vision.camera import DEPTH_RANGE, PAPER_CAMERA, CameraModel
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout
+
+WORKPIECE_CLEARANCE = 0.02
+"""The tool tip must stay at least this far in front of the plate face, m."""
+
+VIEW_MARGIN_PX = 40.0
+"""The whole marker must be this far inside the image: the plan uses the calibrated X, the true
+one differs by up to ~2° before calibration (rendered: 20 px left markers cut by the frame)."""
 
 
 @dataclass(frozen=True)
@@ -238,3 +246,15 @@ def plan_views(
                 f"{math.degrees(t):.1f} deg after {attempts} draws"
             )
     return views
+
+
+def robot_seconds(poses: list[np.ndarray], config: TeleopConfig | None = None) -> float:
+    """Time to move through the tool poses ``T_B_E`` in order at the speed caps: each move takes
+    the longer of tool-tip distance / tip cap and tool-axis turn / angular cap (s)."""
+    config = config or TeleopConfig()
+    total = 0.0
+    for a, b in zip(poses[:-1], poses[1:], strict=True):
+        distance = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+        turn = math.acos(max(-1.0, min(1.0, float(a[:3, 2] @ b[:3, 2]))))
+        total += max(distance / config.max_tcp_speed, turn / config.max_angular_speed)
+    return total

@@ -26,7 +26,16 @@ import numpy as np
 
 from app.pipeline.robot_identification import SPOT_LOOK_LIMITS, DrilledSpot
 from app.station.errors import StationError
-from app.station.planning import CameraPlan, marker_in_view, plan_look_at
+from app.station.planning import (
+    VIEW_MARGIN_PX as MARKER_MARGIN_PX,
+)
+from app.station.planning import (
+    WORKPIECE_CLEARANCE,
+    CameraPlan,
+    marker_in_view,
+    plan_look_at,
+    robot_seconds,
+)
 from robot.errors import UnreachableError
 from robot.identification.tool_tip import SpotObservation
 from robot.job import APPROACH_DISTANCE, HOLE_DIAMETER, TEST_SPOT_SETS_T, spot_depth
@@ -171,9 +180,6 @@ def plan_spot_look(
     Raises:
         StationError: no such view is reachable (near the workspace's edge).
     """
-    from app.station.identify import VIEW_MARGIN_PX as marker_margin
-    from app.station.identify import WORKPIECE_CLEARANCE
-
     aim = T_B_T @ pose(None, (0.0, math.copysign(VIEW_CENTRE_SHIFT, spots[0][1]), 0.0))
     T_T_B = np.linalg.inv(T_B_T)
     last = "no view tried"
@@ -188,7 +194,7 @@ def plan_spot_look(
                 T_C_T = np.linalg.inv(plan.T_B_C) @ T_B_T
                 if (T_T_B @ plan.T_B_E[:, 3])[2] > -WORKPIECE_CLEARANCE:
                     continue
-                if marker_in_view(T_C_T, camera, layout, margin_px=marker_margin) and _spots_in_view(
+                if marker_in_view(T_C_T, camera, layout, margin_px=MARKER_MARGIN_PX) and _spots_in_view(
                     T_C_T, camera, spots
                 ):
                     return plan
@@ -220,8 +226,6 @@ def drill_test_spots(
         StationError: the look is unreachable, its marker is refused, a spot shows no readable mark
             after `MAX_ROUNDS` looks, or a rim is as wide as the drill (the point went in wholly).
     """
-    from app.station.identify import robot_seconds  # the identification's tour module
-
     robot = cell.robot
     spots = choose_spots(robot, T_B_T)
     look = plan_spot_look(robot, T_B_T, X, camera, layout, spots)
