@@ -119,6 +119,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --headless --calibrate-robot: hold the tool length at the station's tool presetter reading",
     )
+    s.add_argument(
+        "--test-spots",
+        action="store_true",
+        help="with --headless --calibrate-robot: peck two test spots and set the tool length and the A axis' "
+        "zero from them",
+    )
     s.add_argument("--camera", metavar="SOURCE", help="a real camera: device index, URL, video file or image folder")
     s.add_argument("--camera-model", metavar="FILE", help="its intrinsics: JSON with K, dist, width, height")
     s.add_argument("--camera-fovy", type=float, metavar="DEG", help="or a nominal pinhole of this vertical FOV")
@@ -346,6 +352,8 @@ def _dispatch(args: argparse.Namespace) -> int:
             raise OSError("--calibrate-robot is for --headless (the browser app has its Calibrate robot here button)")
         if args.tool_presetter and not args.calibrate_robot:
             raise OSError("--tool-presetter is for --headless --calibrate-robot (the browser app has its checkbox)")
+        if args.test_spots and not args.calibrate_robot:
+            raise OSError("--test-spots is for --headless --calibrate-robot (the browser app has its checkbox)")
         if args.headless:
             from app.session.headless import run_headless
 
@@ -356,6 +364,7 @@ def _dispatch(args: argparse.Namespace) -> int:
                 save_dataset=args.save_dataset,
                 calibrate_robot=args.calibrate_robot,
                 tool_presetter=args.tool_presetter,
+                test_spots=args.test_spots,
             )
         from app.study.paper_tables import table_v_study
         from app.ui.server import serve

@@ -16,8 +16,9 @@ from app.session import Session, StepError
 from app.session.headless import run_workflow
 from robot.identification.model import PARAMETER_NAMES
 
-VIEWS = 12
-"""Identification images (the product's default is 40): the fewest the step takes, for time."""
+VIEWS = 16
+"""Identification images (the product's default is 40): the fewest the step takes with test spots
+(12, and up to 4 looks at the spots), for time."""
 
 
 def _worst(session: Session) -> tuple[float, float]:
@@ -29,8 +30,9 @@ def _worst(session: Session) -> tuple[float, float]:
 @pytest.fixture(scope="module")
 def identified(tmp_path_factory):
     """A headless run with Calibrate robot here on an uncalibrated robot (0.5 mm RMS, station 1),
-    the tool length from the station's presetter (`serve --headless --calibrate-robot
-    --tool-presetter`): (session, what it printed, the robot calibration file, the preview's figures)."""
+    the tool length from the station's presetter and the A axis' zero from test spots (`serve
+    --headless --calibrate-robot --tool-presetter --test-spots`): (session, what it printed, the
+    robot calibration file, the preview's figures)."""
     folder = tmp_path_factory.mktemp("robot_id")
     scenario = folder / "uncalibrated.toml"
     scenario.write_text('name = "u"\nstation = 1\nseed = 3\n[errors]\nprofile = "uncalibrated"\n')
@@ -45,7 +47,7 @@ def identified(tmp_path_factory):
     printed = io.StringIO()
     original = session.calibrate_robot
     session.calibrate_robot = lambda **kw: original(**{**kw, "views": VIEWS})  # the headless run's call, fewer views
-    run_workflow(session, out=printed, calibrate_robot=True, tool_presetter=True)
+    run_workflow(session, out=printed, calibrate_robot=True, tool_presetter=True, test_spots=True)
     session.calibrate_robot = original
     yield session, printed.getvalue(), out, _worst(session)
     session.close()
@@ -55,15 +57,22 @@ def test_headless_run_prints_the_progress_and_compensates_through_the_identified
     session, printed, out, _ = identified
     lines = printed.splitlines()
     progress = [ln for ln in lines if ln.startswith("Calibrate robot here: view ")]
-    assert len(progress) >= VIEWS - 4  # one line per tour view, as it is measured
+    from app.station.spots import MAX_ROUNDS
+
+    assert len(progress) == VIEWS - 2 - MAX_ROUNDS  # one line per tour view (the spots' looks reserved)
     assert any(ln.startswith("Robot identified at S1:") and str(out) in ln for ln in lines)
     assert any("joints through the identified robot" in ln for ln in lines)
     loaded = load_robot_calibration(out)  # the file the CLI's compensate reads too
     assert loaded.station == 1 and set(loaded.T_B_T) == {0, 1}
-    # The tool length is the presetter's reading (held in the fit); the A axis' zero stays unseen.
-    assert "zero.A" in loaded.unidentifiable and "L_t" not in loaded.unidentifiable
+    # The tool length is the presetter's reading (held in the fit); the A axis' zero the spots'.
+    assert "zero.A" not in loaded.unidentifiable and "L_t" not in loaded.unidentifiable
     doc = json.loads(out.read_text())
     assert doc["parameters"]["L_t"]["source"] == "tool presetter"
+    assert doc["parameters"]["zero.A"]["source"] == "test spots"
+    assert set(doc["test_spots"]["correction"]) == {"zero.A"}
+    assert loaded.delta[PARAMETER_NAMES.index("zero.A")] == doc["parameters"]["zero.A"]["value"] != 0.0
+    assert any(ln.startswith("Calibrate robot here: test spot 0: centre") for ln in lines)
+    assert any("the tool tip from test spots (zero.A" in ln for ln in lines if ln.startswith("Robot identified"))
     assert loaded.delta[PARAMETER_NAMES.index("L_t")] == doc["tool_length_error_m"] != 0.0
     assert any(ln.startswith("Calibrate robot here: tool presetter: the tool is") for ln in lines)
     assert any("the tool length from the presetter" in ln for ln in lines if ln.startswith("Robot identified"))
@@ -102,7 +111,8 @@ def test_identification_beats_the_nominal_robot_in_the_plate_plane(identified) -
     worst_nominal, in_plane_nominal = _worst(session)
     # Measured (12 views, seed 3, S1, the tool length from the presetter): in the plane 0.207 mm
     # identified against 0.454 mm nominal; worst axis 0.207 against 0.454 mm, the depth 0.042 mm
-    # (0.273 mm without the presetter: the tool length, which no camera sees).
+    # (0.273 mm without the presetter: the tool length, which no camera sees). With the A axis'
+    # zero from test spots too (16 views): 0.049 mm worst axis, in the plane.
     assert in_plane < 0.75 * in_plane_nominal
     assert worst < 0.7 * worst_nominal
     assert worst == in_plane  # the presetter took the depth out of the worst axis
@@ -128,6 +138,12 @@ def test_refusals_name_what_is_missing_and_write_nothing(tmp_path: Path) -> None
             with pytest.raises(StepError) as bad:
                 session.calibrate_robot(views=VIEWS, tool_presetter=crafted, wait=True)
             assert bad.value.missing == "valid_tool_presetter" and "Tool presetter" in str(bad.value)
+            with pytest.raises(StepError) as bad:
+                session.calibrate_robot(views=VIEWS, test_spots=crafted, wait=True)
+            assert bad.value.missing == "valid_test_spots" and "Test spots" in str(bad.value)
+        with pytest.raises(StepError) as few:
+            session.calibrate_robot(views=12, test_spots=True, wait=True)
+        assert few.value.missing == "valid_test_spots" and "at least 16" in str(few.value)
         session.estop()
         with pytest.raises(StepError) as stopped:
             session.calibrate_robot(views=VIEWS, wait=True)
@@ -153,3 +169,6 @@ def test_calibrate_robot_flag_is_for_headless(capsys) -> None:
     assert main(["serve", "--headless", "--tool-presetter"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--tool-presetter is for --headless --calibrate-robot" in err[0]
+    assert main(["serve", "--headless", "--test-spots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--test-spots is for --headless --calibrate-robot" in err[0]

@@ -231,6 +231,7 @@ def test_crafted_values_never_break_a_later_client(app: Any, capfd: pytest.Captu
             ("Deviation", "earthquake", None),
             ("Datum", "tertiary (2)", "Datum refused"),
             ("Tool presetter", "no", None),  # viser casts it (bool("no")): ticked, and nothing breaks
+            ("Test spots", "no", None),
         ):
             client.set_value(label, value)
             if refusal:

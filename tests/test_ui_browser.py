@@ -579,15 +579,16 @@ def test_failing_steps_show_the_message_and_the_next_step_works(context, cal_pat
         page.get_by_role("button", name="Capture marker").click()
         wait_text(page, r"Capture marker: the marker is not in view")
         assert not app.session.status().steps["capture"]
-        # Calibration missing: Calibrate robot here says so, with the Tool presetter box's value
+        # Calibration missing: Calibrate robot here says so, with the Tool presetter and Test spots boxes' values
         # reaching the session (the holder ticked it); Auto-align too; loading the file then works.
         asked: list[dict] = []
         calibrate_robot = app.session.calibrate_robot
         app.session.calibrate_robot = lambda **kw: asked.append(kw) or calibrate_robot(**kw)
         page.get_by_role("checkbox", name="Tool presetter").check()
+        page.get_by_role("checkbox", name="Test spots").check()
         page.get_by_role("button", name="Calibrate robot here").click()
         wait_text(page, r"^Calibrate robot here needs the hand-eye calibration X")
-        assert asked == [{"tool_presetter": True}]
+        assert asked == [{"tool_presetter": True, "test_spots": True}]
         page.get_by_role("button", name="Auto-align").click()
         wait_text(page, r"needs the hand-eye calibration")
         shutil.copy(cal_path, later_cal)

@@ -359,10 +359,20 @@ class Session:
         return self.workflow.run_table_v(views, wait=wait)
 
     def calibrate_robot(
-        self, *, views: object = 40, robot_accuracy_mm: object = 0.5, tool_presetter: object = False, wait: bool = False
+        self,
+        *,
+        views: object = 40,
+        robot_accuracy_mm: object = 0.5,
+        tool_presetter: object = False,
+        test_spots: object = False,
+        wait: bool = False,
     ) -> str:
         return self.robot_id.calibrate_robot(
-            views=views, robot_accuracy_mm=robot_accuracy_mm, tool_presetter=tool_presetter, wait=wait
+            views=views,
+            robot_accuracy_mm=robot_accuracy_mm,
+            tool_presetter=tool_presetter,
+            test_spots=test_spots,
+            wait=wait,
         )
 
     def add_views(self, *, wait: bool = False) -> str:

@@ -27,6 +27,7 @@ def run_workflow(
     out=None,
     calibrate_robot: bool = False,
     tool_presetter: bool = False,
+    test_spots: bool = False,
 ) -> dict:
     """Drive one session through the whole workflow, measuring every datum of `HEADLESS_DATUMS`;
     returns `Session.results`.
@@ -44,6 +45,7 @@ def run_workflow(
             so the datum loop is skipped.
         tool_presetter: with ``calibrate_robot``, hold the tool length at the station's tool
             presetter reading (`RobotIdentificationStep.calibrate_robot`).
+        test_spots: with ``calibrate_robot``, set the tool tip from test spots (the same step).
 
     Raises:
         StepError: a step refused (the message names the missing precondition).
@@ -70,7 +72,7 @@ def run_workflow(
                 say(line)
 
         session.on_change(progress)
-        say(session.calibrate_robot(tool_presetter=tool_presetter, wait=True))
+        say(session.calibrate_robot(tool_presetter=tool_presetter, test_spots=test_spots, wait=True))
     session.set_deadman(True)
     try:
         for datum in () if calibrate_robot else HEADLESS_DATUMS:
@@ -97,17 +99,21 @@ def run_headless(
     save_dataset: str | None = None,
     calibrate_robot: bool = False,
     tool_presetter: bool = False,
+    test_spots: bool = False,
 ) -> int:
     """Entry point for ``trimule serve --headless [--scenario FILE]``: 0 on success, 2 on a refused step.
 
     ``save_dataset``: a folder to write the session's own captures to (`Session.captured_observations`,
     as a ``trimule-dataset/1`` folder), for ``calibrate/measure --dataset`` and ``compensate``.
     ``calibrate_robot``: identify the robot at the station first (`run_workflow`), with
-    ``tool_presetter`` the tool length at the station's presetter reading."""
+    ``tool_presetter`` the tool length at the station's presetter reading, with ``test_spots`` the
+    tool tip from test spots."""
     calibration_path = Path(calibration) if calibration else DEFAULT_CALIBRATION
     with Session(scenario=Path(scenario) if scenario else None, calibration_path=calibration_path) as session:
         try:
-            results = run_workflow(session, calibrate_robot=calibrate_robot, tool_presetter=tool_presetter)
+            results = run_workflow(
+                session, calibrate_robot=calibrate_robot, tool_presetter=tool_presetter, test_spots=test_spots
+            )
         except StepError as exc:
             print(f"trimule serve --headless: step refused: {exc}", file=sys.stderr)
             return 2

@@ -16,6 +16,11 @@ A = 0), so that needs joint-space moves, not built. A real robot's joints per im
 With ``tool_presetter`` (the UI's Tool presetter box) the step also reads the twin's tool presetter
 (`SimStation.tool_presetter`, the cell's instrument) and holds the tool length at that reading:
 the one parameter that moves the holes along the drill and that no camera on the spindle sees.
+
+With ``test_spots`` (the UI's Test spots box) the twin then pecks two test spots into the plate's
+margin (`app.station.spots`) and the tool's length and the A axis' zero, the two that X absorbs,
+are set from where the camera sees them (`app.pipeline.robot_identification.with_test_spots`). The
+spots are drilled in the twin: the operator's camera panel does not show them.
 """
 
 from __future__ import annotations
@@ -119,6 +124,7 @@ class RobotIdentificationStep:
         views: object = 40,
         robot_accuracy_mm: object = 0.5,
         tool_presetter: object = False,
+        test_spots: object = False,
         wait: bool = False,
     ) -> str:
         """Identify the robot at the current station (module docstring).
@@ -129,10 +135,13 @@ class RobotIdentificationStep:
         ``views``: images in all, 12..40 (2 locating + the D-optimal tour); ``robot_accuracy_mm``:
         the robot's stated RMS accuracy before identification, the fit's prior (0 < a <= 10);
         ``tool_presetter``: also read the station's tool presetter and hold the tool length at its
-        reading (the one parameter no camera on the spindle sees; written as the file's ``L_t``).
+        reading (the one parameter no camera on the spindle sees; written as the file's ``L_t``);
+        ``test_spots``: also peck and image two test spots and set the tool tip from them (at least
+        16 views: the spots' looks take up to 4).
         """
         from app.pipeline.robot_identification import checked_robot_accuracy_mm
         from app.station.identify import MAX_VIEWS, MIN_VIEWS
+        from app.station.spots import MAX_ROUNDS
 
         if not self._feed.simulated:
             raise StepError(
@@ -157,10 +166,19 @@ class RobotIdentificationStep:
             raise StepError(
                 "robot_calibration", "valid_tool_presetter", f"Refused: Tool presetter {tool_presetter!r}: not on/off"
             )
+        if not isinstance(test_spots, bool):
+            raise StepError("robot_calibration", "valid_test_spots", f"Refused: Test spots {test_spots!r}: not on/off")
+        if test_spots and count < MIN_VIEWS + MAX_ROUNDS:
+            raise StepError(
+                "robot_calibration",
+                "valid_test_spots",
+                f"Refused: {count} views with Test spots: at least {MIN_VIEWS + MAX_ROUNDS} (the spots' looks take "
+                f"up to {MAX_ROUNDS})",
+            )
         self._motion.require_estop_clear("robot_calibration")
         X = self._hand_eye.require_X("robot_calibration")
         future = self._runner.run_long(
-            "Calibrate robot here", lambda: self._identify(X, count, accuracy, tool_presetter)
+            "Calibrate robot here", lambda: self._identify(X, count, accuracy, tool_presetter, test_spots)
         )
         return (
             future.result()
@@ -169,18 +187,21 @@ class RobotIdentificationStep:
             "station, then the fit."
         )
 
-    def _identify(self, X: np.ndarray, count: int, accuracy_mm: float, tool_presetter: bool) -> str:
+    def _identify(self, X: np.ndarray, count: int, accuracy_mm: float, tool_presetter: bool, test_spots: bool) -> str:
         from app.pipeline.robot_identification import (
             checked_tool_length_error_m,
             fit_identification,
             identification_document,
+            spots_document,
             tool_presetter_line,
+            with_test_spots,
         )
         from app.station.errors import StationError
         from app.station.identify import capture_identification_views
         from app.station.station import SimStation
         from app.system.files import write_text_atomic
         from robot.errors import RobotError
+        from robot.identification.tool_tip import ToolTipRefused
         from vision.exceptions import VisionError
 
         station = self._site.station_index
@@ -211,11 +232,14 @@ class RobotIdentificationStep:
                     layout=layout,
                     count=count,
                     progress=lambda line: say(f"Calibrate robot here: {line}"),
+                    test_spots=test_spots,
                 )
                 # The cell's instrument, read as an operator reads it; not the simulator's truth.
                 tool_m = twin.tool_presetter() if tool_presetter else None
         except (StationError, VisionError, RobotError, ValueError) as exc:
             raise StepError("robot_calibration", "views", f"Calibrate robot here: {exc}") from None
+        if isinstance(ident.spots, str):
+            raise StepError("robot_calibration", "test_spots", f"Calibrate robot here: {ident.spots}")
         if tool_m is not None:
             try:
                 checked_tool_length_error_m(tool_m, "the tool presetter read")
@@ -232,6 +256,14 @@ class RobotIdentificationStep:
             robot_accuracy_mm=accuracy_mm,
             tool_length_error_m=tool_m,
         )
+        tip_fit = None
+        if ident.spots is not None:
+            try:
+                result, tip_fit = with_test_spots(
+                    result, ident.spots.looks, ident.spots.drilled, camera, layout, tool_length_held=tool_m is not None
+                )
+            except (ToolTipRefused, VisionError) as exc:
+                raise StepError("robot_calibration", "test_spots", f"Calibrate robot here: test spots: {exc}") from None
         doc = identification_document(
             station,
             result,
@@ -243,7 +275,10 @@ class RobotIdentificationStep:
             layout_scale=intrinsics.target_scale,
             robot_accuracy_mm=accuracy_mm,
             tool_length_error_m=tool_m,
+            spot_set=() if tip_fit is None else tuple(tip_fit.correction),
         )
+        if tip_fit is not None and ident.spots is not None:
+            doc["test_spots"] = spots_document(tip_fit, ident.spots.drilled)
         doc.update(
             {
                 "source": f"trimule serve, Calibrate robot here at S{station}",
@@ -265,6 +300,14 @@ class RobotIdentificationStep:
         )
         self._changed()
         tool = "" if tool_m is None else f", the tool length from the presetter ({tool_m * 1e3:+.4f} mm)"
+        if tip_fit is not None:
+            tool += (
+                ", the tool tip from test spots ("
+                + ", ".join(
+                    f"{n} {v * 1e3:+.4f} {'mm' if n == 'L_t' else 'mrad'}" for n, v in tip_fit.correction.items()
+                )
+                + ")"
+            )
         return (
             f"Robot identified at S{station}: {len(ident.identifiable)} parameters from {len(ident.views)} views"
             f"{tool}, {result.rms_px:.4f} px RMS, robot {ident.robot_seconds:.0f} s at the speed caps; saved "

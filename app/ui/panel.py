@@ -173,7 +173,9 @@ class ClientPanel:
                 "1 Calibrate": {
                     "Calibrate hand-eye": session.calibrate,
                     "Load calibration": session.load_calibration,
-                    "Calibrate robot here": lambda: session.calibrate_robot(tool_presetter=self._presetter.value),
+                    "Calibrate robot here": lambda: session.calibrate_robot(
+                        tool_presetter=self._presetter.value, test_spots=self._test_spots.value
+                    ),
                 },
                 "2 Aim": {"Guide": session.guide, "Auto-align": session.auto_align},
                 "3 Measure": {
@@ -191,6 +193,12 @@ class ClientPanel:
                         False,
                         hint="Calibrate robot here holds the tool length at the station's tool presetter reading "
                         "(no camera on the spindle sees it).",
+                    )
+                    self._test_spots = gui.add_checkbox(
+                        "Test spots",
+                        False,
+                        hint="Calibrate robot here then pecks two spots into the plate's margin and sets the tool "
+                        "length and the A axis' zero from where the camera sees them.",
                     )
             self._steps_md = gui.add_markdown("")
             self._estimate_md = gui.add_markdown("")
