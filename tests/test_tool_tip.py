@@ -55,6 +55,7 @@ def test_the_fit_recovers_the_tool_length_and_the_a_zero_and_keeps_every_camera_
     assert fit.correction["L_t"] == pytest.approx(-1.2e-3, abs=1e-9)
     assert fit.correction["zero.A"] == pytest.approx(4e-4, abs=1e-9)
     assert np.abs(fit.residuals_m).max() < 1e-9 and np.abs(fit.residuals_before_m).max() > 1e-4
+    assert np.abs(fit.held_out_m).max() < 1e-9  # each spot alone fixes both: the other is predicted
     # X absorbs the two exactly: the camera stays where the views put it, at any pose.
     for q_seed in (model.nominal.home(), _spot_joints(model, T_B_T, (0.2, 0.0), -0.3)):
         before = model.tool_pose(q_seed.actuated, delta, seed=q_seed) @ X
@@ -147,6 +148,9 @@ def test_calibrate_robot_with_test_spots_sets_the_tool_tip(tmp_path: Path) -> No
         assert name not in {u["name"] for u in doc["unidentifiable"]}
     assert abs(doc["parameters"]["L_t"]["value"] - true_m) < 1.5e-4
     assert [s["name"] for s in doc["test_spots"]["spots"]] == ["spot0", "spot1"]
+    # Each spot predicted from the other (leave-one-out): measured 0.026 mm worst coordinate (40 views).
+    assert all(max(abs(v) for v in s["held_out_residual_m"]) < 1e-4 for s in doc["test_spots"]["spots"])
+    assert "each spot predicted from the other" in printed
     assert doc["images"] <= 20 and doc["robot_seconds"] <= 180.0
     line = [ln for ln in printed.splitlines() if "holes (simulator truth), identified:" in ln][0]
     along_drill = float(line.split("x/y/z of B ")[1].split(";")[0].split("/")[2])

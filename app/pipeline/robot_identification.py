@@ -247,7 +247,8 @@ def with_test_spots(
 
 def spots_document(fit: ToolTipFit, spots: Sequence[DrilledSpot]) -> dict[str, Any]:
     """The ``test_spots`` entry of ``robot_calibration.json``: what the spots set, with σ, and each
-    spot's joints and residual before and after (m)."""
+    spot's joints, residual before and after (m), and its prediction by the fit on the other spots
+    (``held_out_residual_m``, leave-one-out)."""
     return {
         "correction": fit.correction,
         "sigma": fit.sigma,
@@ -258,6 +259,7 @@ def spots_document(fit: ToolTipFit, spots: Sequence[DrilledSpot]) -> dict[str, A
                 "joints": [float(x) for x in spot.joints.actuated],
                 "residual_before_m": fit.residuals_before_m[k].tolist(),
                 "residual_m": fit.residuals_m[k].tolist(),
+                "held_out_residual_m": None if np.isnan(fit.held_out_m[k]).any() else fit.held_out_m[k].tolist(),
             }
             for k, spot in enumerate(spots)
         ],

@@ -737,7 +737,8 @@ def calibrate_robot_in_station(
         progress(
             "test spots: "
             + ", ".join(f"{n} {v * 1e3:+.4f} {'mm' if n == 'L_t' else 'mrad'}" for n, v in tip_fit.correction.items())
-            + f" (worst residual {np.abs(tip_fit.residuals_m).max() * 1e3:.4f} mm)"
+            + f" (worst residual {np.abs(tip_fit.residuals_m).max() * 1e3:.4f} mm; each spot predicted from the "
+            f"other: worst {np.nanmax(np.abs(tip_fit.held_out_m)) * 1e3:.4f} mm)"
         )
     # Compute: planning, detection and the fit (the simulator's rendering is not counted).
     compute = plan.planning_seconds + observed.seconds + result.seconds

@@ -79,6 +79,8 @@ class ToolTipFit:
         sigma: per estimated parameter, its 1-σ (m or rad).
         residuals_m: (k, 3) spot residuals after the fit (measured − predicted, axes of T), m.
         residuals_before_m: the same before it.
+        held_out_m: (k, 3) each spot predicted by the fit on the OTHER spots (leave-one-out), m;
+            NaN when the others alone cannot fix every parameter.
     """
 
     delta: np.ndarray
@@ -87,6 +89,7 @@ class ToolTipFit:
     sigma: dict[str, float]
     residuals_m: np.ndarray
     residuals_before_m: np.ndarray
+    held_out_m: np.ndarray
 
 
 def predicted_tips_T(
@@ -134,20 +137,14 @@ def fit_tool_tip(
         raise ToolTipRefused(f"spot tips: expected finite (x, y, depth) each, got shape {measured.shape}")
     base = np.asarray(delta, dtype=float).copy()
     before = measured - predicted_tips_T(model, base, T_B_T, spots)
-    current = base.copy()
-    R_T_B = np.linalg.inv(T_B_T)[:3, :3]
-    for _ in range(5):
-        poses, J = model.pose_jacobians(
-            np.array([s.q for s in spots]), current, seeds=[s.seed for s in spots], columns=columns
-        )
-        # Tip velocity in B per unit of each parameter: the body twist's v rotated by R_B_E.
-        rows = np.concatenate([R_T_B @ poses[k, :3, :3] @ J[k, :3] for k in range(len(spots))])
-        residual = (measured - predicted_tips_T(model, current, T_B_T, spots)).ravel()
-        step, *_ = np.linalg.lstsq(rows, residual, rcond=None)
-        current[columns] += step
-        if np.max(np.abs(step)) < 1e-10:
-            break
+    current, rows = _gauss_newton(model, base, T_B_T, spots, columns)
     after = measured - predicted_tips_T(model, current, T_B_T, spots)
+    held_out = np.full_like(after, np.nan)
+    for k in range(len(spots)):
+        others = [s for j, s in enumerate(spots) if j != k]
+        if 3 * len(others) >= len(columns):
+            fitted, _ = _gauss_newton(model, base, T_B_T, others, columns)
+            held_out[k] = measured[k] - predicted_tips_T(model, fitted, T_B_T, [spots[k]])[0]
     correction = {p: float(current[c] - base[c]) for p, c in zip(free, columns, strict=True)}
     for p, value in correction.items():
         if abs(value) > MAX_CORRECTION[p]:
@@ -179,4 +176,32 @@ def fit_tool_tip(
         sigma=sigma,
         residuals_m=after,
         residuals_before_m=before,
+        held_out_m=held_out,
     )
+
+
+def _gauss_newton(
+    model: IdentificationModel,
+    delta: np.ndarray,
+    T_B_T: np.ndarray,
+    spots: Sequence[SpotObservation],
+    columns: Sequence[int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """``delta`` with its ``columns`` fitted to the spots' tips (least squares, m), and the last
+    (3k, c) Jacobian of the tips in T (m per unit of each parameter)."""
+    measured = np.array([np.asarray(s.tip_T, dtype=float) for s in spots])
+    current = np.asarray(delta, dtype=float).copy()
+    R_T_B = np.linalg.inv(T_B_T)[:3, :3]
+    rows = np.zeros((3 * len(spots), len(columns)))
+    for _ in range(5):
+        poses, J = model.pose_jacobians(
+            np.array([s.q for s in spots]), current, seeds=[s.seed for s in spots], columns=list(columns)
+        )
+        # Tip velocity in B per unit of each parameter: the body twist's v rotated by R_B_E.
+        rows = np.concatenate([R_T_B @ poses[k, :3, :3] @ J[k, :3] for k in range(len(spots))])
+        residual = (measured - predicted_tips_T(model, current, T_B_T, spots)).ravel()
+        step, *_ = np.linalg.lstsq(rows, residual, rcond=None)
+        current[list(columns)] += step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return current, rows
