@@ -49,8 +49,12 @@ IDENTIFYING = ("ours", "ours_tool_set", "ours_test_spot")
 """The methods that identify the robot (their estimate is a commanded path, not an M)."""
 
 IDENTIFICATION_VIEWS = 16
-"""Ours' robot identification images per station in these tests (the study's default is 40): the
-fewest that leave the test spots their looks (`app.station.spots.MAX_ROUNDS`)."""
+"""Ours' robot identification images per station in the sealed trial (the study's default is 40):
+the fewest that leave the test spots their looks (`app.station.spots.MAX_ROUNDS`)."""
+
+SHORT_TOUR = 12
+"""The fewest identification images, for the ideal trials' time: too few for the test spots, so
+``ours_test_spot`` fails there, by name (`test_a_trial_is_reproducible_and_ours_compensates`)."""
 
 
 class TruthAccessed(AssertionError):
@@ -72,7 +76,7 @@ class Sealed:
 
 def _ideal_spec(trial: int = 0, cases: tuple[str, ...] = ("case-c",)) -> TrialSpec:
     _, levels = load_levels("ideal")
-    return TrialSpec(trial, 11, levels, cases, identification_views=IDENTIFICATION_VIEWS)
+    return TrialSpec(trial, 11, levels, cases, identification_views=SHORT_TOUR)
 
 
 @functools.cache
@@ -200,6 +204,8 @@ def test_a_trial_is_reproducible_and_ours_compensates() -> None:
     ours = [r for r in a.rows if r.method == "ours"][0]
     assert ours.failure is None and ours.hole_error_mm < 0.03  # measured 0.004-0.01 mm, ideal station
     assert {r.method for r in a.rows} == {*METHOD_KEYS, "ours_single_view"}
+    spots = [r for r in a.rows if r.method == "ours_test_spot"][0]
+    assert "12 identification images leave none for the test spots: they need 16" in spots.failure
 
 
 def test_failures_are_counted_not_dropped() -> None:
@@ -256,7 +262,7 @@ def test_reduced_study_writes_the_contract_keys(tmp_path) -> None:
     out = tmp_path / "study.json"
     proc = _run_cli(
         "--profile", "ideal", "--trials", "2", "--cases", "case-c", "--jobs", "1", "--budget-trials", "0",
-        "--identification-views", str(IDENTIFICATION_VIEWS), "--json", str(out),
+        "--identification-views", str(SHORT_TOUR), "--json", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
@@ -317,5 +323,7 @@ def test_a_dask_cluster_runs_the_same_trial_function() -> None:
             assert a.as_dict() == b.as_dict()
             continue
         assert (a.trial, a.case, a.failure) == (b.trial, b.case, b.failure)
+        if a.failure is not None:  # ours_test_spot on the short tour: the same refusal
+            continue
         assert math.isclose(a.hole_error_mm, b.hole_error_mm, rel_tol=1e-5, abs_tol=1e-6)
         assert math.isclose(a.orientation_error_deg, b.orientation_error_deg, rel_tol=1e-5, abs_tol=1e-6)

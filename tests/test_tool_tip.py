@@ -130,9 +130,9 @@ def test_rendered_spots_are_read_where_the_tip_went(tmp_path: Path) -> None:
 def test_calibrate_robot_with_test_spots_sets_the_tool_tip(tmp_path: Path) -> None:
     """`calibrate --robot --test-spots` (station 0, seed 0, uncalibrated): the spots set L_t and the
     A zero (source "test spots"), and the holes' error along the drill falls from the tool-length
-    error (1.19 mm) to a few hundredths. Measured at 20 views: L_t 0.044 mm off the truth (the
-    thrust's deflection and the robot's own depth error at the spots go into it), holes 0.061 mm
-    worst axis, 0.017 mm along the drill (40 views)."""
+    error (1.19 mm) to a few hundredths. Measured at 16 views: L_t 8 µm off the truth (44 µm at 40
+    views: the thrust's deflection and the robot's own depth error at the spots go into it), holes
+    0.114 mm worst axis, 0.021 mm along the drill (0.061 / 0.017 mm at 40 views)."""
     from app.station.cell_errors import draw_cell_errors
     from app.station.identify import uncalibrated_levels
     from robot.params import default_params
@@ -140,21 +140,21 @@ def test_calibrate_robot_with_test_spots_sets_the_tool_tip(tmp_path: Path) -> No
     out = tmp_path / "robot_calibration.json"
     buffer = io.StringIO()
     with contextlib.redirect_stdout(buffer):
-        assert main(["calibrate", "--robot", "--test-spots", "--views", "20", "--out", str(out)]) == 0
+        assert main(["calibrate", "--robot", "--test-spots", "--views", "16", "--out", str(out)]) == 0
     doc, printed = json.loads(out.read_text()), buffer.getvalue()
     true_m = draw_cell_errors(uncalibrated_levels(), 0).robot.params.geometry.L_t - default_params().geometry.L_t
     for name in ("L_t", "zero.A"):
         assert doc["parameters"][name]["source"] == "test spots"
         assert name not in {u["name"] for u in doc["unidentifiable"]}
-    assert abs(doc["parameters"]["L_t"]["value"] - true_m) < 1.5e-4
+    assert abs(doc["parameters"]["L_t"]["value"] - true_m) < 3e-5
     assert [s["name"] for s in doc["test_spots"]["spots"]] == ["spot0", "spot1"]
-    # Each spot predicted from the other (leave-one-out): measured 0.026 mm worst coordinate (40 views).
-    assert all(max(abs(v) for v in s["held_out_residual_m"]) < 1e-4 for s in doc["test_spots"]["spots"])
+    # Each spot predicted from the other (leave-one-out): measured 0.065 mm worst coordinate.
+    assert all(max(abs(v) for v in s["held_out_residual_m"]) < 1.5e-4 for s in doc["test_spots"]["spots"])
     assert "each spot predicted from the other" in printed
-    assert doc["images"] <= 20 and doc["robot_seconds"] <= 180.0
+    assert doc["images"] <= 16 and doc["robot_seconds"] <= 180.0
     line = [ln for ln in printed.splitlines() if "holes (simulator truth), identified:" in ln][0]
     along_drill = float(line.split("x/y/z of B ")[1].split(";")[0].split("/")[2])
-    assert along_drill < 0.1
+    assert along_drill < 0.06
 
 
 def test_test_spots_are_refused_where_they_cannot_run(tmp_path: Path, capsys) -> None:
