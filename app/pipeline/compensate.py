@@ -31,6 +31,7 @@ from app.dataset.folder import replace_folder
 from app.pipeline.datum import DatumMeasurement
 from app.pipeline.job import Job, load_job, station_job
 from app.pipeline.measure import load_measurement
+from robot.errors import UnreachableError
 from robot.identification.compensate import compensated_joints
 from robot.identification.model import IdentificationModel
 from robot.kinematics import JointState, TriMule
@@ -105,9 +106,19 @@ def through_identified_robot(
     commanded, joints, C = [], [], None
     for T in np.asarray(path_B, dtype=float):
         target = compensated_joints(model, delta, T[:3, 3], T[:3, 2], C_previous=C)
+        pose = model.nominal.tool_pose(target.joints)
+        # What the controller's own IK makes of the commanded pose must be these joints: the
+        # correction holds on this wrist branch only.
+        back = model.nominal.inverse(pose[:3, 3], pose[:3, 2], C_previous=C)
+        if np.abs(back.actuated - target.joints.actuated).max() > 1e-7:
+            raise UnreachableError(
+                f"path pose {len(commanded)}: the controller's IK takes the other wrist branch "
+                f"(C {back.C:.4f} against {target.joints.C:.4f} rad): the compensation would not hold",
+                limit="wrist.branch",
+            )
         C = target.joints.C
         joints.append(target.joints)
-        commanded.append(model.nominal.tool_pose(target.joints))
+        commanded.append(pose)
     return np.array(commanded), joints
 
 

@@ -357,7 +357,7 @@ class WorkflowSteps:
     def preview(self, *, _internal: bool = False) -> str:
         """Paths (theoretical, uncompensated, compensated) and per-hole errors scored against ground truth."""
         from app.pipeline.compensate import theoretical_trajectory
-        from app.station.scoring import executed_in_world, score_path
+        from app.station.scoring import executed_drilling_path, score_path
 
         compensation, truth = self._store.compensation, self._store.truth
         if compensation is None:
@@ -375,8 +375,8 @@ class WorkflowSteps:
         score = score_path(k, path, truth)  # the path as commanded: M's, or through the identified robot
         paths = {  # in W: the nominal path where the planner means it, and where the robot really goes
             "theoretical": (np.asarray(truth.T_W_B_nominal) @ theory_B)[:, :3, 3],
-            "uncompensated": executed_in_world(theory_B, truth)[:, :3, 3],
-            "compensated": executed_in_world(path, truth)[:, :3, 3],
+            "uncompensated": executed_drilling_path(k, theory_B, truth, 0)[:, :3, 3],
+            "compensated": executed_drilling_path(k, path, truth, 1)[:, :3, 3],  # the score's execution
         }
         drill = [i for i, label in enumerate(labels) if label.endswith("drill")]
         self._store.set_preview({"score": score, "paths": paths, "holes": {n: p[drill] for n, p in paths.items()}})

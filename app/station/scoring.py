@@ -58,6 +58,21 @@ def executed_in_world(path_B: np.ndarray, truth: GroundTruth, key: int = 0) -> n
     return np.asarray(truth.T_W_B_true) @ truth.executed_B(path_B, key)
 
 
+def executed_drilling_path(station: int, path_B: np.ndarray, truth: GroundTruth, key: int = 0) -> np.ndarray:
+    """Where the robot really puts the tool along a station's commanded drilling path (K, 4, 4
+    ``T_B_E``, `theoretical_trajectory` order), in W: the whole path in order, as a controller
+    runs it (its IK keeps the wrist continuous through each approach and retract: near A = 0 the
+    wrist's two branches are close, and the drill poses alone once took the other one at a hole),
+    the thrust on the drill poses only, each hole's poses at its hole's time."""
+    waypoints = drilling_trajectory(station)
+    return np.asarray(truth.T_W_B_true) @ truth.executed_B(
+        path_B,
+        key,
+        drilling=[w.kind == "drill" for w in waypoints],
+        slots=[w.hole - 1 for w in waypoints],
+    )
+
+
 def score_case(station: int, M: np.ndarray, truth: GroundTruth) -> CaseScore:
     """Paper eq. 9 / Fig. 11 against the simulator's truth, for the drill poses of each hole.
 
@@ -72,7 +87,8 @@ def score_path(station: int, path_B: np.ndarray, truth: GroundTruth) -> CaseScor
     pose of the station's drilling path (`theoretical_trajectory` order), e.g. the joint targets
     through an identified robot model sent as their nominal-FK poses
     (`app.pipeline.compensate.through_identified_robot`). Its drill poses run through the true
-    robot (execution key 1; key 0 is the uncompensated path's)."""
+    robot (execution key 1; key 0 is the uncompensated path's) as the controller runs them: the
+    whole path in order, approach and retract included (`executed_drilling_path`)."""
     labels, theory_B = theoretical_trajectory(station)
     path_B = np.asarray(path_B, dtype=float)
     if path_B.shape != theory_B.shape:
@@ -82,8 +98,8 @@ def score_path(station: int, path_B: np.ndarray, truth: GroundTruth) -> CaseScor
     R_B_W = np.asarray(truth.T_W_B_nominal)[:3, :3].T
     normal_W = T_W_P[:3, 2]
     errors, orientation = [], []
-    for key, path in enumerate((theory_B[drill], path_B[drill])):
-        executed = executed_in_world(path, truth, key)
+    for key, path in enumerate((theory_B, path_B)):
+        executed = executed_drilling_path(station, path, truth, key)[drill]
         errors.append(np.abs((executed[:, :3, 3] - intended_W[:, :3, 3]) @ R_B_W.T) * 1e3)
         orientation.append(max(math.degrees(_angle(T[:3, 2], normal_W)) for T in executed))
     holes = tuple(

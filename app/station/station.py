@@ -34,7 +34,7 @@ Units: metres, radians inside; poses are 4x4 ``T_a_b`` (pose of b in a).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -149,20 +149,30 @@ class GroundTruth:
         """True/nominal size of the printed markers (1.0 without an error model)."""
         return 1.0 if self.errors is None else self.errors.marker.scale
 
-    def executed_B(self, path_B: np.ndarray, key: int = 0, *, drilling: bool = True) -> np.ndarray:
+    def executed_B(
+        self,
+        path_B: np.ndarray,
+        key: int = 0,
+        *,
+        drilling: bool | Sequence[bool] = True,
+        slots: Sequence[int] | None = None,
+    ) -> np.ndarray:
         """Where the robot really puts the tool for a commanded (K, 4, 4) ``T_B_E`` path, in the base
-        it stands on (B'): the nominal IK, then the true robot (encoder steps, backlash from the
-        state of this pose, compliance under the head's weight and, when ``drilling``, the drill's
-        thrust, true FK, thermal drift, repeatability noise drawn from the trial's ``(seed,
-        STREAM_EXECUTE, key)``). Pose k runs at ``time_s + MEASURE_TO_DRILL_S + k·HOLE_TIME_S``.
-        Without an error model the commanded path itself (the ideal robot executes it exactly).
+        it stands on (B'): the nominal IK (wrist continuous along the path), then the true robot
+        (encoder steps, backlash from the state of this pose, compliance under the head's weight
+        and, when ``drilling`` (for the path or per pose), the drill's thrust, true FK, thermal
+        drift, repeatability noise drawn from the trial's ``(seed, STREAM_EXECUTE, key)``). Pose k
+        runs at ``time_s + MEASURE_TO_DRILL_S + slots[k]·HOLE_TIME_S`` (``slots`` default: k; a
+        drilling path gives each hole's poses its hole's slot). Without an error model the
+        commanded path itself (the ideal robot executes it exactly).
 
         Use a different ``key`` for each independent execution (e.g. 0 before, 1 after compensation).
         """
         path = np.asarray(path_B, dtype=float)
         if self.robot is None or self.errors is None:
             return path
-        times = [self.time_s + MEASURE_TO_DRILL_S + k * HOLE_TIME_S for k in range(len(path))]
+        slots = range(len(path)) if slots is None else slots
+        times = [self.time_s + MEASURE_TO_DRILL_S + k * HOLE_TIME_S for k in slots]
         return self.robot.execute_path(
             path, self.errors.rng(STREAM_EXECUTE, key), state=self.execution_state, times_s=times, drilling=drilling
         )

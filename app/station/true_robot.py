@@ -405,19 +405,21 @@ class RobotExecution:
         *,
         state: ExecutionState | None = None,
         times_s: Sequence[float] | None = None,
-        drilling: bool = False,
+        drilling: bool | Sequence[bool] = False,
     ) -> np.ndarray:
         """A commanded (K, 4, 4) ``T_B_E`` path through the nominal IK (wrist kept continuous) and
         `execute`: (K, 4, 4) true poses in B'. Raises `UnreachableError` like the controller would.
 
-        ``state`` is the machine's state before the path, ``times_s`` the (K,) time of each pose.
+        ``state`` is the machine's state before the path, ``times_s`` the (K,) time of each pose,
+        ``drilling`` whether the thrust loads the tool, for the whole path or per pose (K,).
         """
         out, C = [], None
         path = np.asarray(path_B)
         times = [0.0] * len(path) if times_s is None else list(times_s)
-        for T, t in zip(path, times, strict=True):
+        loads = [bool(drilling)] * len(path) if isinstance(drilling, bool) else [bool(d) for d in drilling]
+        for T, t, load in zip(path, times, loads, strict=True):
             js = self.nominal.inverse(T[:3, 3], T[:3, 2], C_previous=C)
             C = js.C
-            out.append(self.execute(js, rng, state=state, time_s=t, drilling=drilling))
+            out.append(self.execute(js, rng, state=state, time_s=t, drilling=load))
             state = self.advance(state, js)
         return np.array(out)

@@ -73,7 +73,10 @@ def compensated_joints(
             break
         tip = tip_target - (T_model[:3, 3] - T_nominal[:3, 3])
         axis = axis_target - (T_model[:3, 2] - T_nominal[:3, 2])
-        joints = nominal.inverse(tip, axis / np.linalg.norm(axis), C_previous=joints.C)
+        # The controller will solve the commanded pose with the PATH's previous C, not this
+        # iteration's: near A = 0 the two wrist branches (A, C) and (-A, C + pi) reach the same
+        # axis, and a correction made on one branch is wrong on the other (0.9 mm in the study).
+        joints = nominal.inverse(tip, axis / np.linalg.norm(axis), C_previous=C_previous)
     T_model = model.tool_pose(joints.actuated, delta, seed=joints)
     return CompensatedTarget(
         joints=joints,
