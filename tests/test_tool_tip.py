@@ -27,7 +27,7 @@ def _spot_joints(model: IdentificationModel, T_B_T: np.ndarray, xy: tuple[float,
     return model.nominal.inverse(tip[:3], T_B_T[:3, 2])
 
 
-def _datum(model: IdentificationModel) -> np.ndarray:
+def _datum() -> np.ndarray:
     from app.station.planning import T_B_datum_nominal
 
     return T_B_datum_nominal(0, 0)
@@ -48,7 +48,7 @@ def test_the_fit_recovers_the_tool_length_and_the_a_zero_and_keeps_every_camera_
     truth = delta.copy()
     truth[parameter_index("L_t")] += -1.2e-3
     truth[parameter_index("zero.A")] += 4e-4
-    T_B_T = _datum(model)
+    T_B_T = _datum()
     X = np.eye(4)
     X[:3, 3] = (0.05, -0.02, -0.3)
     fit = fit_tool_tip(model, delta, X, T_B_T, _spots(model, truth, T_B_T))
@@ -69,7 +69,7 @@ def test_the_fit_recovers_the_tool_length_and_the_a_zero_and_keeps_every_camera_
 
 
 def test_spots_the_tool_cannot_explain_are_refused_by_name(model) -> None:
-    T_B_T = _datum(model)
+    T_B_T = _datum()
     delta = np.zeros(len(model.nominal_values))
     spots = _spots(model, delta, T_B_T)
     bad = SpotObservation(spots[1].q, spots[1].tip_T + (2e-4, 0.0, 0.0), "spot1", spots[1].seed)  # 0.2 mm along x_T
@@ -142,7 +142,14 @@ def test_calibrate_robot_with_test_spots_sets_the_tool_tip(tmp_path: Path) -> No
     with contextlib.redirect_stdout(buffer):
         assert main(["calibrate", "--robot", "--test-spots", "--views", "16", "--out", str(out)]) == 0
     doc, printed = json.loads(out.read_text()), buffer.getvalue()
-    true_m = draw_cell_errors(uncalibrated_levels(), 0).robot.params.geometry.L_t - default_params().geometry.L_t
+    true_robot = draw_cell_errors(uncalibrated_levels(), 0).robot
+    true_m = true_robot.params.geometry.L_t - default_params().geometry.L_t
+    from app.station.true_robot import PARAMETERS as TRUE_PARAMETERS
+
+    true_a0 = true_robot.delta[[n for n, _ in TRUE_PARAMETERS].index("zero.A")]
+    # The spots' A zero is an effective one: the camera's fit put part of the true zero's effect in
+    # other parameters. Measured -0.180 mrad against the true -0.228 (16 views).
+    assert abs(doc["parameters"]["zero.A"]["value"] - true_a0) < 1.5e-4
     for name in ("L_t", "zero.A"):
         assert doc["parameters"][name]["source"] == "test spots"
         assert name not in {u["name"] for u in doc["unidentifiable"]}

@@ -34,8 +34,13 @@ MIN_RADIUS_PX = 2.0
 
 
 class SpotNotFound(DetectionError):
-    """No dark mark near where the spot was expected (the point did not reach the face, or the view
-    does not show it). The message names the window and the contrast found."""
+    """No readable mark where the spot was expected: no dark disc there (the point did not reach
+    the face) or one too small to measure. The message names the window and what was found."""
+
+
+class SpotUnreadable(DetectionError):
+    """The view cannot show the spot: its window is outside the image or behind the camera, or a
+    dark shape there is not a spot (it reaches the window's edge: a marker, a hole, an edge)."""
 
 
 @dataclass(frozen=True)
@@ -95,7 +100,8 @@ def measure_spot(
 
     Raises:
         InputError: a bad image or pose.
-        SpotNotFound: no dark disc in the window (named with the contrast found).
+        SpotNotFound: no dark disc in the window, or one too small (named with what was found).
+        SpotUnreadable: the window is not in the image, or the dark shape is not a spot.
     """
     img = np.asarray(image)
     if img.ndim == 3:
@@ -108,7 +114,7 @@ def measure_spot(
     grey = img.astype(float)
     centre_C = T @ np.array([expected_T[0], expected_T[1], 0.0, 1.0])
     if centre_C[2] <= 0:
-        raise SpotNotFound(f"the spot at {tuple(np.round(expected_T, 4))} m is behind the camera")
+        raise SpotUnreadable(f"the spot at {tuple(np.round(expected_T, 4))} m is behind the camera")
     u0, v0 = camera.project(centre_C[:3][None])[0]
     px_per_m = camera.fx / centre_C[2]
     half = int(np.ceil((search_radius + 2 * max_radius) * px_per_m)) + 3
@@ -116,7 +122,7 @@ def measure_spot(
     r0, r1 = int(round(v0)) - half, int(round(v0)) + half + 1
     c0, c1 = int(round(u0)) - half, int(round(u0)) + half + 1
     if r0 < 0 or c0 < 0 or r1 > h or c1 > w:
-        raise SpotNotFound(f"the spot's window at ({u0:.0f}, {v0:.0f}) px is not wholly in the {w}x{h} image")
+        raise SpotUnreadable(f"the spot's window at ({u0:.0f}, {v0:.0f}) px is not wholly in the {w}x{h} image")
     roi = grey[r0:r1, c0:c1]
     background = float(np.median(roi))
     smooth = cv2.GaussianBlur(roi, (3, 3), 0.8)
@@ -138,7 +144,7 @@ def measure_spot(
     blob = labels == labels[seed]
     ys, xs = np.nonzero(blob)
     if ys.min() == 0 or xs.min() == 0 or ys.max() == roi.shape[0] - 1 or xs.max() == roi.shape[1] - 1:
-        raise SpotNotFound("the dark mark reaches the window's edge: not a spot (an edge or a marker?)")
+        raise SpotUnreadable("the dark mark reaches the window's edge: not a spot (an edge or a marker?)")
     r_blob = float(np.sqrt(blob.sum() / np.pi))
     cu, cv = float(xs.mean()), float(ys.mean())
     core = np.hypot(xs - cu, ys - cv) <= max(0.5 * r_blob - 1.0, 0.75)

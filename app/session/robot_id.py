@@ -262,7 +262,7 @@ class RobotIdentificationStep:
                 result, tip_fit = with_test_spots(
                     result, ident.spots.looks, ident.spots.drilled, camera, layout, tool_length_held=tool_m is not None
                 )
-            except (ToolTipRefused, VisionError) as exc:
+            except (ToolTipRefused, VisionError, RobotError) as exc:
                 raise StepError("robot_calibration", "test_spots", f"Calibrate robot here: test spots: {exc}") from None
         doc = identification_document(
             station,

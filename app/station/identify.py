@@ -573,8 +573,8 @@ def capture_identification_views(
     if reserve:
         try:
             spots = drill_test_spots(cell, datums[0], X0, camera, layout, progress=progress)  # type: ignore[arg-type]
-        except StationError as exc:
-            spots = str(exc)
+        except (StationError, VisionError) as exc:  # the tour stands without them
+            spots = f"test spots: {exc}"
     spot_images, spot_seconds = (spots.images, spots.robot_seconds) if isinstance(spots, SpotRun) else (0, 0.0)
     locate_poses = [model.nominal.tool_pose(v.seed) for v in locate if v.seed is not None]
     tour = [plan.candidates[k].plan.T_B_E for k in plan.chosen]
@@ -732,7 +732,7 @@ def calibrate_robot_in_station(
                 model=model,
                 tool_length_held=tool_m is not None,
             )
-        except (ToolTipRefused, VisionError) as exc:
+        except (ToolTipRefused, VisionError, UnreachableError) as exc:
             raise StationError(f"station {station}: the test spots are refused ({exc})") from None
         progress(
             "test spots: "

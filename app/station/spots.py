@@ -45,7 +45,7 @@ from vision.camera import CameraModel
 from vision.exceptions import VisionError
 from vision.marker import MarkerLayout
 from vision.pose import measure_marker
-from vision.spot import SpotNotFound, measure_spot
+from vision.spot import SpotNotFound, SpotUnreadable, measure_spot
 
 FIRST_DEPTH = 0.0003
 """Commanded tip depth past the face of a spot's first peck, m: a tool up to ~2 mm longer than the
@@ -72,7 +72,7 @@ LOOK_DISTANCES = (VIEW_DISTANCE, 0.26, 0.30)
 LOOK_TILTS_DEG = (0.0, 10.0, 20.0)
 """Tilts from the plate normal the look may take, deg (every 45° of azimuth)."""
 
-VIEW_MARGIN_PX = 20.0
+SPOT_MARGIN_PX = 20.0
 """A spot, drill-wide, must be this far inside the image, px."""
 
 VIEW_CENTRE_SHIFT = 0.015
@@ -155,7 +155,7 @@ def choose_spots(robot: TriMule, T_B_T: np.ndarray) -> Spots:
 
 
 def _spots_in_view(T_C_T: np.ndarray, camera: CameraModel, spots: Spots) -> bool:
-    """Whether every test spot, drill-wide, is inside the image with `VIEW_MARGIN_PX` to spare."""
+    """Whether every test spot, drill-wide, is inside the image with `SPOT_MARGIN_PX` to spare."""
     for x, y in spots:
         ring = [
             (x + HOLE_DIAMETER * np.cos(a), y + HOLE_DIAMETER * np.sin(a), 0.0) for a in np.linspace(0, 2 * np.pi, 8)
@@ -164,7 +164,7 @@ def _spots_in_view(T_C_T: np.ndarray, camera: CameraModel, spots: Spots) -> bool
         if np.any(p_C[:, 2] <= 0):
             return False
         px = camera.project(p_C)
-        m = VIEW_MARGIN_PX
+        m = SPOT_MARGIN_PX
         if np.any(px < m) or np.any(px[:, 0] > camera.width - m) or np.any(px[:, 1] > camera.height - m):
             return False
     return True
@@ -267,6 +267,8 @@ def drill_test_spots(
                 continue
             try:
                 found = measure_spot(capture.rgb, camera, marker.pose.T_C_T, xy, max_radius=HOLE_DIAMETER / 2)
+            except SpotUnreadable as exc:
+                raise StationError(f"test spot {k}, look {round_}: {exc}") from None
             except SpotNotFound as exc:
                 depths[k] += PECK_STEP
                 if progress:

@@ -50,6 +50,7 @@ from app.station import Capture
 from app.station.board_views import BoardCapture
 from app.station.identify import StationIdentificationViews
 from app.station.spots import SpotRun
+from robot.errors import UnreachableError
 from robot.identification.tool_tip import ToolTipRefused
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
@@ -290,7 +291,7 @@ class OursTestSpot(OursIdentified):
             result, _ = with_test_spots(
                 result, ident.spots.looks, ident.spots.drilled, calibration.camera, calibration.layout
             )
-        except (ToolTipRefused, VisionError) as exc:
+        except (ToolTipRefused, VisionError, UnreachableError) as exc:
             raise MethodFailure("test spots", str(exc)) from None
         _, commanded = identified_station_path(case.station, result.T_B_T, result.delta, calibration.layout.points_3d)
         return commanded
