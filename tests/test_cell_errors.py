@@ -459,3 +459,32 @@ def test_measurement_path_reads_no_truth_with_errors_on(monkeypatch: pytest.Monk
         score = score_case(2, fit.M, st.truth())
     worst = max(max(h.after_mm) for h in score.holes)
     assert worst < 0.1, worst  # measured 0.040 mm (seed 3, every source); the ideal station gives ~0.006 mm
+
+
+def test_the_drilling_path_is_scored_as_the_controller_runs_it() -> None:
+    """The score executes the WHOLE path (approach and retract included, the wrist continuous
+    through them), the thrust on the drill poses only; the drill poses alone once took the
+    wrist's other branch near A = 0 (study trial 47, S1: 0.91 mm for a 0.024 mm path)."""
+    from app.station.scoring import executed_drilling_path, score_path
+    from robot.job import drilling_trajectory
+
+    levels = ErrorLevels(robot_geometric_rms_mm=0.5, robot_stiffness_N_per_um=2.0, drill_thrust_N=150.0)
+    with SimStation(1, seed=5, errors=draw_cell_errors(levels, 5)) as st:
+        _view(st)
+        gt = st.truth()
+    labels, path = theoretical_trajectory(1)
+    whole = executed_drilling_path(1, path, gt, key=1)
+    drill = [i for i, label in enumerate(labels) if label.endswith("drill")]
+    assert [w.kind for w in drilling_trajectory(1)] == [label.split()[-1] for label in labels]
+    score = score_path(1, path, gt)
+    from robot.job import T_W_P, T_P_datum
+
+    intended_W = np.array([T_W_P @ T_P_datum(1) @ w.T_T_E for w in drilling_trajectory(1)])[drill]
+    R_B_W = np.asarray(gt.T_W_B_nominal)[:3, :3].T
+    after = np.abs((whole[drill, :3, 3] - intended_W[:, :3, 3]) @ R_B_W.T) * 1e3
+    assert np.allclose([h.after_mm for h in score.holes], after)
+    # Only the drill poses carry the thrust: the approach differs from a drilling-everywhere run.
+    slots = [w.hole - 1 for w in drilling_trajectory(1)]
+    everywhere = gt.T_W_B_true @ gt.executed_B(path, 1, drilling=True, slots=slots)
+    assert np.allclose(everywhere[drill], whole[drill], atol=1e-12)
+    assert not np.allclose(everywhere[0], whole[0], atol=1e-9)
