@@ -259,30 +259,32 @@ def _run_cli(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
 
 
 def test_reduced_study_writes_the_contract_keys(tmp_path) -> None:
+    """One ideal trial through the CLI (the suite's time; the many-trial statistics are tested on
+    rows above, `test_failures_are_counted_not_dropped` and the bootstrap tests)."""
     out = tmp_path / "study.json"
     proc = _run_cli(
-        "--profile", "ideal", "--trials", "2", "--cases", "case-c", "--jobs", "1", "--budget-trials", "0",
+        "--profile", "ideal", "--trials", "1", "--cases", "case-c", "--jobs", "1", "--budget-trials", "0",
         "--identification-views", str(SHORT_TOUR), "--json", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["profile"]["name"] == "ideal" and isinstance(doc["profile"]["errors"], dict)
     assert all(v == 0 for v in doc["profile"]["errors"].values())
-    assert doc["trials"] == 2 and isinstance(doc["budget"], list)
+    assert doc["trials"] == 1 and isinstance(doc["budget"], list)
     for method in METHOD_KEYS:
         c = doc["methods"][method]["cases"]["case-c"]
         for key in ("hole_error_mm", "orientation_error_deg"):
             assert set(c[key]) >= {"mean", "p95", "p95_ci", "max"}
         rows = [r for r in doc["rows"] if r["method"] == method]
-        assert c["trials"] == len(rows) == 2
+        assert c["trials"] == len(rows) == 1
         assert c["failures"] == sum(r["failure"] is not None for r in rows)
     row = doc["rows"][0]
     assert set(row) >= {"trial", "case", "method", "hole_error_mm", "orientation_error_deg"}
     assert doc["methods"]["ours"]["cases"]["case-c"]["hole_error_mm"]["p95"] < 0.03
-    assert [d["trial"] for d in doc["diagnostics"]["per_trial"]] == [0, 1]
+    assert [d["trial"] for d in doc["diagnostics"]["per_trial"]] == [0]
     assert doc["diagnostics"]["per_trial"][0]["robot_nonrigid_rms_mm"] == 0.0  # ideal: no robot error
     assert "paper, published (a)" in proc.stdout and "failed" in proc.stdout
-    assert "2/2 done" in proc.stderr  # progress
+    assert "1/1 done" in proc.stderr  # progress
 
 
 @pytest.mark.parametrize(
