@@ -60,6 +60,18 @@ from vision.targets.boards import board_extent
 PAPER_THICKNESS = 2e-5
 """Thickness of the printed marker and hole discs, m: thin enough that no side wall shows."""
 
+CYLINDER_SLICES = 28
+"""Sides of the polygon MuJoCo draws a cylinder with (its default): more cost the camera panel's
+frame rate (120 slices: 29 → 48-64 ms a capture), so a spot's radius is drawn larger instead
+(`drawn_disc_radius`)."""
+
+
+def drawn_disc_radius(radius: float, slices: int = CYLINDER_SLICES) -> float:
+    """The cylinder radius whose inscribed ``slices``-gon has the area of a disc of ``radius`` (m):
+    the rendered mark then has the true mark's area, which is what `vision.spot` measures."""
+    return radius * math.sqrt(2 * math.pi / (slices * math.sin(2 * math.pi / slices)))
+
+
 SPOT_SLOTS = 2
 """Test-spot marks a plate can show (`SimStation.drill_spot`): geoms kept hidden behind the panel
 until a spot is drilled, then moved and sized to the mark (MuJoCo's model cannot grow at run time)."""
@@ -319,7 +331,7 @@ def station_mjcf(spec: SceneSpec) -> tuple[str, dict[str, bytes]]:
   <visual>
     <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
     <map znear="{near}" zfar="{far}"/>
-    <quality shadowsize="0" offsamples="0" numslices="120"/>
+    <quality shadowsize="0" offsamples="0" numslices="{CYLINDER_SLICES}"/>
     <headlight ambient="0.40 0.40 0.40" diffuse="0.15 0.15 0.15" specular="0 0 0"/>
   </visual>
   <asset>

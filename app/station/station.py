@@ -65,6 +65,7 @@ from app.station.scene import (
     PAPER_THICKNESS,
     SPOT_SLOTS,
     SceneSpec,
+    drawn_disc_radius,
     spot_geom_name,
     station_mjcf,
 )
@@ -619,8 +620,8 @@ class SimStation:
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_P_T[:3, :3]).ravel())
         self.model.geom_quat[gid] = quat
-        self.model.geom_size[gid][0] = mark.radius
-        self.model.geom_rbound[gid] = mark.radius
+        self.model.geom_size[gid][0] = drawn_disc_radius(mark.radius)
+        self.model.geom_rbound[gid] = drawn_disc_radius(mark.radius)
         self._forward()
 
     def spot_marks(self) -> dict[tuple[int, int], SpotMark]:
