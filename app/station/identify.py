@@ -25,6 +25,7 @@ import numpy as np
 
 from app.pipeline.robot_identification import (
     DEFAULT_ROBOT_ACCURACY_MM,
+    SPOT_LOOK_LIMITS,
     checked_robot_accuracy_mm,
     checked_tool_length_error_m,
     fit_identification,
@@ -72,7 +73,7 @@ from robot.kinematics import JointState, TriMule
 from vision.camera import PAPER_CAMERA, CameraModel
 from vision.exceptions import VisionError
 from vision.marker import DEFAULT_LAYOUT, MarkerLayout, scaled_layout
-from vision.pose import PoseLimits, measure_marker
+from vision.pose import measure_marker
 
 if TYPE_CHECKING:
     from app.station.scenario import Scenario
@@ -434,16 +435,12 @@ LOCATE_DISTANCE = 0.32
 ±0.18 m, room for the ~20 mm the nominal datum is off by)."""
 
 
-LOCATE_LIMITS = PoseLimits(
-    max_rms_px=5.0,
-    max_residual_px=15.0,
-    max_std_rotation_rad=math.radians(2.0),
-    max_std_translation_m=5e-3,
-)
+LOCATE_LIMITS = SPOT_LOOK_LIMITS
 """Pose acceptance of the square-on locating view: it only has to place the datum to plan around
 (a few mm); its PIXELS join the fit, where the pose's own uncertainty plays no part. The
 measuring limits refused it as ambiguous in 8 of 18 uncalibrated study case-trials (0.05–0.09°
-1-σ at 0.32 m square-on against 0.05°); the planar twin is still refused."""
+1-σ at 0.32 m square-on against 0.05°); the planar twin is still refused. The same limits as the
+test spots' square-on look (`SPOT_LOOK_LIMITS`)."""
 
 
 def locate_datums(

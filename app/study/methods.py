@@ -51,6 +51,7 @@ from app.station.board_views import BoardCapture
 from app.station.identify import StationIdentificationViews
 from app.station.spots import SpotRun
 from robot.errors import UnreachableError
+from robot.identification.estimate import IdentificationResult
 from robot.identification.tool_tip import ToolTipRefused
 from vision.camera import CameraModel
 from vision.compensation import fit_rigid
@@ -240,11 +241,18 @@ class OursIdentified(Ours):
             robot_accuracy_mm=case.robot_accuracy_mm,
             tool_length_error_m=self._tool_length(case),
         )
+        result = self._refined(result, ident, calibration)
         _, commanded = identified_station_path(case.station, result.T_B_T, result.delta, calibration.layout.points_3d)
         return commanded
 
     def _tool_length(self, case: CaseViews) -> float | None:
         return None
+
+    def _refined(
+        self, result: IdentificationResult, ident: StationIdentificationViews, calibration: HandEye
+    ) -> IdentificationResult:
+        """The identification as the method uses it (the camera's fit as it is, here)."""
+        return result
 
 
 class OursToolSet(OursIdentified):
@@ -271,30 +279,18 @@ class OursTestSpot(OursIdentified):
     name = "ours_test_spot"
     drills_spots = True
 
-    def compensate(self, calibration: HandEye, case: CaseViews) -> np.ndarray:
-        ident = case.identification
-        if ident is None:
-            raise MethodFailure("identification", "the trial took no identification views")
-        if isinstance(ident, str):
-            raise MethodFailure("identification", ident)
+    def _refined(
+        self, result: IdentificationResult, ident: StationIdentificationViews, calibration: HandEye
+    ) -> IdentificationResult:
         if not isinstance(ident.spots, SpotRun):
             raise MethodFailure("test spots", ident.spots or "the trial drilled no test spots")
-        result = fit_identification(
-            ident.views,
-            ident.identifiable,
-            calibration.X,
-            ident.datums_B,
-            calibration.camera,
-            robot_accuracy_mm=case.robot_accuracy_mm,
-        )
         try:
-            result, _ = with_test_spots(
+            refined, _ = with_test_spots(
                 result, ident.spots.looks, ident.spots.drilled, calibration.camera, calibration.layout
             )
         except (ToolTipRefused, VisionError, UnreachableError) as exc:
             raise MethodFailure("test spots", str(exc)) from None
-        _, commanded = identified_station_path(case.station, result.T_B_T, result.delta, calibration.layout.points_3d)
-        return commanded
+        return refined
 
 
 # --------------------------------------------------------------------------------------------- paper
